@@ -1,0 +1,485 @@
+"""The improved APF planner of the paper, on real arms in 3D.
+
+One iteration (the paper's Table I): kinematics and joint Jacobians, nearest points to the
+obstacles, forces at the control points, ``M = sum_i J_i^T F_i`` (eq. 15-21), and the batch update
+``q <- q + alpha M`` (eq. 22) with a bounded step, clamped into the joint limits.
+
+Control points (``PlannerOptions.control_points``):
+
+* ``"nearest"`` (default): the exact nearest point of every link's convex geometry to every nearby
+  obstacle, from coal, plus the end effector for attraction. This closes the gap of the paper's
+  Fig. 2, where a link passes through an obstacle between two control points.
+* ``"paper"``: the paper's set, every joint origin, every link midpoint and the end effector.
+
+Attraction: for a position goal only the end effector is attracted (the paper's policy, eq. 17-19;
+with an orientation, two extra points on the hand frame are attracted too). For a joint goal the
+goal is a full configuration, so every attraction point ``p_i`` is attracted to its own goal
+position ``p_i(q_goal)`` (eq. 1 applied to all points): the joint origins, link midpoints, the end
+effector and two points on the hand frame, which together pin down the configuration.
+
+Two improvements over the paper for joint goals, both documented options: the repulsion is scaled
+down near the goal (goals a few millimetres from an obstacle stay reachable), and the straight
+joint-space segment to the goal is tried whenever the arm has come closer, and taken when it is
+collision-free.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from apf3d import fields
+from apf3d.distance import CONTROL_POINT_MODES, Contacts, DistanceModel
+from apf3d.exceptions import InvalidParameter
+from apf3d.result import PlanResult, PlanStatus, Validation
+from apf3d.robot import ControlPoint, Robot
+from apf3d.scene import Goal, Scene
+
+logger = logging.getLogger(__name__)
+
+#: Smallest step scale of the backtracking line search.
+MIN_STEP_SCALE = 1.0 / 64.0
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Options of the APF planner. Units: m, rad.
+
+    Attributes:
+        control_points: ``"nearest"`` or ``"paper"`` (see the module docstring).
+        attractive_gain: K_att of eq. 1.
+        conic_distance: d* (m): quadratic attraction inside, conic beyond.
+        repulsive_gain: K_rep of eq. 5.
+        influence_distance: Q* (m) of eq. 5.
+        self_repulsive_gain: K_rep between the robot's own links.
+        self_influence_distance: Q* (m) between the robot's own links; 0 disables.
+        step_gain: alpha of eq. 22 (rad per unit moment).
+        max_step: largest joint motion (rad, infinity norm) of one iteration.
+        max_iterations: criterion c of Table I.
+        joint_tolerance: a joint goal is reached within this (rad, infinity norm).
+        position_tolerance: a position goal is reached within this (m).
+        orientation_tolerance: an orientation goal is reached within this (rad).
+        stall_step: criterion b: the moment is said to vanish when ``alpha |M|`` (rad,
+            infinity norm) falls below this.
+        joint_limit_margin: rho (rad): the joint-limit barrier acts this close to a limit.
+        joint_limit_gain: K_lim of the joint-limit barrier.
+        goal_repulsion_scaling: for joint goals, repulsion is multiplied by
+            ``min(1, |q - q_goal| / this)`` (rad); 0 disables.
+        goal_connect: for joint goals, try the straight segment to the goal when the arm has
+            come closer; taken when collision-free.
+        orientation_point_offset: distance (m) of the two hand-frame attraction points from the
+            end effector.
+        validate: validate the path on the exact geometry (``success`` requires it).
+        seed: seed of every random choice (escapes).
+    """
+
+    control_points: str = "nearest"
+    attractive_gain: float = 1.0
+    conic_distance: float = 0.3
+    repulsive_gain: float = 0.002
+    influence_distance: float = 0.1
+    self_repulsive_gain: float = 0.0005
+    self_influence_distance: float = 0.02
+    step_gain: float = 0.5
+    max_step: float = 0.02
+    max_iterations: int = 3000
+    joint_tolerance: float = 0.01
+    position_tolerance: float = 0.005
+    orientation_tolerance: float = 0.02
+    stall_step: float = 1e-4
+    joint_limit_margin: float = 0.1
+    joint_limit_gain: float = 1e-4
+    goal_repulsion_scaling: float = 0.5
+    goal_connect: bool = True
+    orientation_point_offset: float = 0.1
+    validate: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.control_points not in CONTROL_POINT_MODES:
+            raise InvalidParameter(
+                f"control_points must be one of {', '.join(CONTROL_POINT_MODES)}, "
+                f"got {self.control_points!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("float", "int") and (isinstance(value, bool)
+                                              or not isinstance(value, int | float)):
+                raise InvalidParameter(f"{f.name} must be a number, got {value!r}")
+            if f.type == "bool" and not isinstance(value, bool):
+                raise InvalidParameter(f"{f.name} must be true or false, got {value!r}")
+            if f.type == "int" and not isinstance(value, int):
+                raise InvalidParameter(f"{f.name} must be an integer, got {value!r}")
+            if f.type == "float" and not np.isfinite(value):
+                raise InvalidParameter(f"{f.name} must be finite, got {value!r}")
+        for name in ("attractive_gain", "conic_distance", "influence_distance", "step_gain",
+                     "max_step", "max_iterations", "joint_tolerance", "position_tolerance",
+                     "orientation_tolerance", "orientation_point_offset"):
+            if getattr(self, name) <= 0:
+                raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("repulsive_gain", "self_repulsive_gain", "self_influence_distance",
+                     "stall_step", "joint_limit_margin", "joint_limit_gain",
+                     "goal_repulsion_scaling"):
+            if getattr(self, name) < 0:
+                raise InvalidParameter(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], base: PlannerOptions | None = None
+                     ) -> PlannerOptions:
+        """Options from a dict (e.g. a scene's ``[planner]`` table); unknown keys raise."""
+        valid = {f.name for f in dataclasses.fields(cls)}
+        for key in values:
+            if key not in valid:
+                raise InvalidParameter(
+                    f"unknown planner option {key!r}; valid options: {', '.join(sorted(valid))}")
+        return dataclasses.replace(base or cls(), **dict(values))
+
+
+@dataclass(frozen=True)
+class FieldState:
+    """The field at one configuration.
+
+    Attributes:
+        moment: M (eq. 15) plus the joint-limit force, shape (nq,).
+        potential: total potential.
+        clearance: minimum robot-obstacle distance (m).
+        goal_distance: distance to the goal (m or rad).
+        contacts: the nearest points that were computed.
+    """
+
+    moment: np.ndarray
+    potential: float
+    clearance: float
+    goal_distance: float
+    contacts: Contacts
+
+
+class PotentialField:
+    """The total potential of one problem: attraction to the goal, repulsion, joint limits.
+
+    Args:
+        robot: the robot.
+        obstacles: the obstacles.
+        goal: the goal.
+        options: planner options.
+    """
+
+    def __init__(self, robot: Robot, obstacles, goal: Goal, options: PlannerOptions) -> None:
+        self.robot = robot
+        self.options = options
+        self.goal = goal
+        self.distance = DistanceModel(
+            robot, obstacles, options.control_points, options.influence_distance,
+            options.self_influence_distance if options.self_repulsive_gain > 0 else 0.0)
+        self.lower, self.upper = robot.lower, robot.upper
+        points = self._attraction_points(goal)
+        self._att_joint = np.array([p.joint for p in points], dtype=int)
+        self._att_offset = np.array([p.offset for p in points])
+        self._att_goal = self._goal_positions(goal)
+        self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
+
+    # ------------------------------------------------------------------ set-up
+    def _orientation_points(self) -> list[ControlPoint]:
+        frame = self.robot.model.frames[self.robot.end_effector_id]
+        d = self.options.orientation_point_offset
+        return [ControlPoint(f"ee{axis}", int(frame.parentJoint), frame.placement.act(vec))
+                for axis, vec in (("x", np.array([d, 0.0, 0.0])), ("y", np.array([0.0, d, 0.0])))]
+
+    def _attraction_points(self, goal: Goal) -> list[ControlPoint]:
+        ee = self.robot.control_points[-1]
+        if goal.is_joint_goal:
+            return [*self.robot.control_points[:-1], *self._orientation_points(), ee]
+        if goal.orientation_xyzw is not None:
+            return [ee, *self._orientation_points()]
+        return [ee]
+
+    def _goal_positions(self, goal: Goal) -> np.ndarray:
+        if goal.q is not None:
+            self.distance.update(goal.q)
+            rot, trans = self.distance.joint_poses()
+            return self._points(rot, trans)
+        targets = [np.asarray(goal.position, dtype=float)]
+        if goal.orientation_xyzw is not None:
+            import pinocchio as pin
+
+            x, y, z, w = goal.orientation_xyzw
+            pose = pin.SE3(pin.Quaternion(w, x, y, z).matrix(), targets[0])
+            d = self.options.orientation_point_offset
+            targets += [pose.act(np.array([d, 0.0, 0.0])), pose.act(np.array([0.0, d, 0.0]))]
+        return np.array(targets)
+
+    def _points(self, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+        j = self._att_joint
+        return np.einsum("nij,nj->ni", rot[j], self._att_offset) + trans[j]
+
+    # ------------------------------------------------------------------ evaluation
+    def goal_distance(self, q: np.ndarray, points: np.ndarray) -> float:
+        """Joint goals: |q - q_goal|_inf (rad); position goals: end-effector distance (m)."""
+        if self.goal.q is not None:
+            return float(np.max(np.abs(q - self.goal.q)))
+        return float(np.linalg.norm(points[0] - self._att_goal[0]))
+
+    def reached(self, q: np.ndarray, state: FieldState, points: np.ndarray | None = None) -> bool:
+        """Criterion a: the goal is reached within tolerance."""
+        opts = self.options
+        if self.goal.q is not None:
+            return state.goal_distance <= opts.joint_tolerance
+        if state.goal_distance > opts.position_tolerance:
+            return False
+        if self.goal.orientation_xyzw is None or points is None:
+            return True
+        err = np.linalg.norm(points[1:] - self._att_goal[1:], axis=1).max()
+        return bool(err <= opts.orientation_tolerance * opts.orientation_point_offset)
+
+    def evaluate(self, q: np.ndarray) -> tuple[FieldState, np.ndarray]:
+        """The field at ``q``; also returns the attraction points' world positions."""
+        opts = self.options
+        dm = self.distance
+        dm.update(q)
+        rot, trans = dm.joint_poses()
+        points = self._points(rot, trans)
+        f_att, u_att = fields.attractive(points - self._att_goal, opts.attractive_gain,
+                                         opts.conic_distance)
+        contacts = dm.contacts(rot, trans)
+        f_rep, p_rep, j_rep, u_rep = self._repulsion(q, contacts)
+        moment = fields.joint_moment(
+            np.asarray(dm.data.J), dm.support, np.concatenate([points, p_rep]),
+            np.concatenate([f_att, f_rep]), np.concatenate([self._att_joint, j_rep]))
+        f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
+                                          opts.joint_limit_gain)
+        state = FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
+                           self.goal_distance(q, points), contacts)
+        return state, points
+
+    def _repulsion(self, q: np.ndarray, c: Contacts
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Forces, application points and joints of the repulsion, and its potential."""
+        opts = self.options
+        gain = np.where(c.is_self, opts.self_repulsive_gain, opts.repulsive_gain)
+        influence = np.where(c.is_self, opts.self_influence_distance, opts.influence_distance)
+        mag, u_rep = fields.repulsive(c.distance, 1.0, influence)
+        mag = mag * gain * self._goal_scale(q)
+        force = mag[:, None] * c.normal
+        selfs = np.flatnonzero(c.is_self)
+        points = np.concatenate([c.point, c.other[selfs]])
+        forces = np.concatenate([force, -force[selfs]])
+        joints = np.concatenate([c.joint, c.other_joint[selfs]])
+        return forces, points, joints, float(u_rep * opts.repulsive_gain)
+
+    def _goal_scale(self, q: np.ndarray) -> float:
+        scale = self.options.goal_repulsion_scaling
+        if self.goal.q is None or scale <= 0:
+            return 1.0
+        return float(min(1.0, np.linalg.norm(q - self.goal.q) / scale))
+
+    def step(self, q: np.ndarray, state: FieldState, scale: float = 1.0) -> np.ndarray:
+        """The bounded batch update of eq. 22, clamped into the joint limits.
+
+        ``scale`` (<= 1) shortens the step; the planner halves it when a step would raise the
+        potential (a backtracking line search), so the descent settles instead of oscillating.
+        """
+        dq = (self.options.step_gain * scale) * state.moment
+        size = float(np.max(np.abs(dq))) if dq.size else 0.0
+        if size > self.options.max_step * scale:
+            dq *= self.options.max_step * scale / size
+        return np.clip(q + dq, self.lower, self.upper)
+
+    # ------------------------------------------------------------------ straight segments
+    def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float
+                           ) -> np.ndarray | None:
+        """Clearances at ``resolution`` along the straight segment, or None if it collides."""
+        n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
+        order = _bisection_order(n)
+        clear = np.empty(n)
+        dm = self.distance
+        for k in order:
+            q = qa + (qb - qa) * ((k + 1) / n)
+            dm.update(q)
+            contacts = dm.contacts(*dm.joint_poses())
+            if contacts.distance.size and contacts.distance.min() <= 0.0:
+                return None
+            clear[k] = contacts.clearance
+        return clear
+
+
+def _bisection_order(n: int) -> list[int]:
+    """Indices 0..n-1, coarse to fine (midpoints first): collisions are found sooner."""
+    order: list[int] = [n - 1]
+    seen = {n - 1}
+    step = n
+    while step > 1:
+        step = max(1, step // 2)
+        for k in range(step - 1, n, step):
+            if k not in seen:
+                seen.add(k)
+                order.append(k)
+    return order
+
+
+# ---------------------------------------------------------------------- the planning loop
+@dataclass
+class _Trace:
+    """The growing path and its per-row records."""
+
+    path: list[np.ndarray]
+    clearance: list[float]
+    potential: list[float]
+    goal_distance: list[float]
+    segments: list[tuple[str, int, int]]
+
+    def add(self, q: np.ndarray, state: FieldState) -> None:
+        self.path.append(q)
+        self.clearance.append(state.clearance)
+        self.potential.append(state.potential)
+        self.goal_distance.append(state.goal_distance)
+
+
+def plan(
+    scene: Scene,
+    options: PlannerOptions | Mapping[str, Any] | None = None,
+    *,
+    validate: bool | None = None,
+) -> PlanResult:
+    """Plan a path from ``scene.start`` to ``scene.goal`` with the APF.
+
+    Args:
+        scene: the problem (see :func:`apf3d.load_scene`).
+        options: planner options; a mapping overrides the scene's ``[planner]`` table, which
+            overrides the defaults.
+        validate: override ``options.validate``.
+
+    Returns:
+        A :class:`~apf3d.result.PlanResult`. Not reaching the goal is a status, not an error.
+
+    Raises:
+        InvalidParameter: bad options.
+        StartInCollision: the start or the goal collides (names the link and the obstacle).
+    """
+    opts = _resolve_options(scene, options)
+    if validate is not None:
+        opts = dataclasses.replace(opts, validate=validate)
+    from apf3d.validate import check_endpoints, validate_path
+
+    robot = scene.robot
+    start = robot.check_configuration(scene.start, "start")
+    check_endpoints(scene)
+    t0 = time.perf_counter()
+    field = PotentialField(robot, scene.obstacles, scene.goal, opts)
+    status, trace, iterations = _descend(field, start, opts)
+    planning_time = time.perf_counter() - t0
+    path = np.array(trace.path)
+    if opts.validate:
+        validation = validate_path(robot, scene, path)
+    else:
+        validation = Validation(True, 0)
+    reached = status is PlanStatus.REACHED
+    return PlanResult(
+        status=status, success=reached and validation.valid, path=path,
+        clearance=np.array(trace.clearance), potential=np.array(trace.potential),
+        goal_distance=np.array(trace.goal_distance), iterations=iterations,
+        planning_time_s=planning_time, validation=validation, scene=scene.name,
+        robot=robot.name, joint_names=robot.joint_names, segments=tuple(trace.segments),
+        t=np.arange(len(path), dtype=float),
+    )
+
+
+def _resolve_options(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None
+                     ) -> PlannerOptions:
+    base = PlannerOptions.from_mapping(scene.planner) if scene.planner else PlannerOptions()
+    if options is None:
+        return base
+    if isinstance(options, PlannerOptions):
+        return options
+    if not isinstance(options, Mapping):
+        raise InvalidParameter(f"options must be PlannerOptions or a mapping, got {options!r}")
+    return PlannerOptions.from_mapping(options, base)
+
+
+def _descend(field: PotentialField, start: np.ndarray, opts: PlannerOptions
+             ) -> tuple[PlanStatus, _Trace, int]:
+    """Gradient descent from ``start`` until a stopping criterion of Table I."""
+    trace = _Trace([], [], [], [], [])
+    q = start.copy()
+    state, points = field.evaluate(q)
+    trace.add(q, state)
+    seg_start = 0
+    last_try = np.inf
+    scale = 1.0
+    for it in range(1, opts.max_iterations + 1):
+        if field.reached(q, state, points):
+            _finish_at_goal(field, trace)
+            trace.segments.append(("apf", seg_start, len(trace.path) - 1))
+            return PlanStatus.REACHED, trace, it - 1
+        if _should_connect(field, state, last_try):
+            last_try = state.goal_distance
+            first = len(trace.path) - 1
+            if _connect(field, q, trace):
+                trace.segments[:0] = [("apf", seg_start, first)]
+                return PlanStatus.REACHED, trace, it - 1
+        q_new = field.step(q, state, scale)
+        if np.max(np.abs(q_new - q)) < opts.stall_step:
+            trace.segments.append(("apf", seg_start, len(trace.path) - 1))
+            return PlanStatus.STUCK, trace, it
+        new_state, new_points = field.evaluate(q_new)
+        if new_state.potential > state.potential and scale > MIN_STEP_SCALE:
+            scale *= 0.5  # backtrack: the step overshot the valley
+            continue
+        scale = min(1.0, 2.0 * scale)
+        q, state, points = q_new, new_state, new_points
+        trace.add(q, state)
+    reached = field.reached(q, state, points)
+    if reached:
+        _finish_at_goal(field, trace)
+    trace.segments.append(("apf", seg_start, len(trace.path) - 1))
+    status = PlanStatus.REACHED if reached else PlanStatus.MAX_ITERATIONS
+    return status, trace, opts.max_iterations
+
+
+def _should_connect(field: PotentialField, state: FieldState, last_try: float) -> bool:
+    """Try the straight segment to a joint goal when the arm came 20 % closer since last time."""
+    if not field.options.goal_connect or field.goal.q is None:
+        return False
+    return state.goal_distance < 0.8 * last_try
+
+
+def _connect(field: PotentialField, q: np.ndarray, trace: _Trace) -> bool:
+    """Append the straight segment to the goal if it is collision-free."""
+    goal = field.goal.q
+    assert goal is not None
+    resolution = min(field.options.max_step, 0.01)
+    clear = field.segment_clearances(q, goal, resolution)
+    if clear is None:
+        return False
+    first = len(trace.path) - 1
+    n = len(clear)
+    for k in range(n):
+        qk = goal.copy() if k == n - 1 else q + (goal - q) * ((k + 1) / n)
+        trace.path.append(qk)
+        trace.clearance.append(float(clear[k]))
+        trace.potential.append(float("nan"))
+        trace.goal_distance.append(float(np.max(np.abs(goal - qk))))
+    trace.segments.append(("connect", first, len(trace.path) - 1))
+    _fill_potential(field, trace, first + 1)
+    return True
+
+
+def _fill_potential(field: PotentialField, trace: _Trace, first: int) -> None:
+    for i in range(first, len(trace.path)):
+        state, _ = field.evaluate(trace.path[i])
+        trace.potential[i] = state.potential
+
+
+def _finish_at_goal(field: PotentialField, trace: _Trace) -> None:
+    """For a joint goal within tolerance, the last row becomes exactly the goal."""
+    if field.goal.q is None:
+        return
+    q_goal = field.goal.q.copy()
+    if np.array_equal(trace.path[-1], q_goal):
+        return
+    state, _ = field.evaluate(q_goal)
+    trace.add(q_goal, state)

@@ -1,0 +1,447 @@
+"""Scenes: obstacles, start and goal, read from TOML scene files or problem-set/1 JSON files.
+
+Files are validated strictly: every error is a :class:`~apf3d.exceptions.SceneError` naming the
+file, the key and the reason (unknown keys, wrong types or lengths, non-finite numbers,
+non-positive sizes, zero quaternions, unknown robots or obstacle types, missing mesh files, start
+or goal outside the joint limits). Whether the start or goal collides is checked by
+:func:`apf3d.validate.check_endpoints`, which needs the collision geometry.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from apf3d.exceptions import Apf3dError, SceneError
+from apf3d.robot import EXAMPLE_ROBOTS, Robot
+
+OBSTACLE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
+_SIZE_KEYS = {
+    "sphere": ("radius",),
+    "box": ("half_extents",),
+    "cylinder": ("radius", "length"),
+    "capsule": ("radius", "length"),
+    "mesh": ("file",),
+}
+_OBSTACLE_KEYS = {"name", "type", "position", "quaternion_xyzw", "radius", "half_extents",
+                  "length", "file", "scale", "color"}
+_SCENE_KEYS = {"name", "robot", "start", "goal", "obstacles", "planner", "description"}
+_ROBOT_KEYS = {"name", "urdf", "srdf", "package_dirs", "locked_joints", "end_effector"}
+_GOAL_KEYS = {"q", "position", "orientation_xyzw"}
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """A static obstacle in the world (robot base) frame.
+
+    Attributes:
+        name: unique name within the scene.
+        type: one of ``sphere | box | cylinder | capsule | mesh``.
+        position: centre (m), shape (3,).
+        quaternion_xyzw: orientation, unit quaternion (x, y, z, w).
+        radius: sphere/cylinder/capsule radius (m).
+        half_extents: box half side lengths (m), shape (3,).
+        length: cylinder/capsule full length along local z (m).
+        file: mesh file (absolute path once loaded).
+        scale: mesh scale factors, shape (3,).
+    """
+
+    name: str
+    type: str
+    position: np.ndarray
+    quaternion_xyzw: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    radius: float = 0.0
+    half_extents: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    length: float = 0.0
+    file: Path | None = None
+    scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    @property
+    def placement(self) -> pin.SE3:
+        """World pose of the obstacle."""
+        x, y, z, w = (float(v) for v in self.quaternion_xyzw)
+        quat = pin.Quaternion(w, x, y, z)
+        quat.normalize()
+        return pin.SE3(quat.matrix(), np.asarray(self.position, dtype=float))
+
+    def geometry(self) -> coal.CollisionGeometry:
+        """The exact coal shape (a BVH for meshes)."""
+        if self.type == "sphere":
+            return coal.Sphere(self.radius)
+        if self.type == "box":
+            return coal.Box(*(2.0 * np.asarray(self.half_extents)))
+        if self.type == "cylinder":
+            return coal.Cylinder(self.radius, self.length)
+        if self.type == "capsule":
+            return coal.Capsule(self.radius, self.length)
+        return _load_mesh(str(self.file), tuple(float(s) for s in self.scale))
+
+    def convex_geometry(self) -> coal.CollisionGeometry:
+        """A convex shape for distance queries: the primitive, or the hull of a mesh."""
+        shape = self.geometry()
+        if isinstance(shape, coal.BVHModelBase):
+            shape.buildConvexHull(True, "Qt")
+            return shape.convex
+        return shape
+
+    def to_dict(self) -> dict[str, Any]:
+        """The obstacle as problem-set/1 keys."""
+        out: dict[str, Any] = {"name": self.name, "type": self.type,
+                               "position": np.asarray(self.position).tolist(),
+                               "quaternion_xyzw": np.asarray(self.quaternion_xyzw).tolist()}
+        for key in _SIZE_KEYS[self.type]:
+            value = getattr(self, key)
+            out[key] = str(value) if key == "file" else np.asarray(value).tolist()
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Goal:
+    """A joint goal ``q`` (rad), or an end-effector position goal (m) with optional orientation."""
+
+    q: np.ndarray | None = None
+    position: np.ndarray | None = None
+    orientation_xyzw: np.ndarray | None = None
+
+    @property
+    def is_joint_goal(self) -> bool:
+        """True for a joint-space goal."""
+        return self.q is not None
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """One planning problem: a robot, a start, a goal and obstacles.
+
+    Attributes:
+        name: scene name.
+        robot: the robot.
+        start: start configuration (rad), shape (nq,).
+        goal: the goal.
+        obstacles: the obstacles.
+        planner: planner option overrides from the file (names of ``PlannerOptions`` fields).
+        source: the file the scene was read from, if any.
+        set_name: name of the problem set the scene belongs to (problem-set/1 ``scene``).
+    """
+
+    name: str
+    robot: Robot
+    start: np.ndarray
+    goal: Goal
+    obstacles: tuple[Obstacle, ...] = ()
+    planner: Mapping[str, Any] = field(default_factory=dict)
+    source: Path | None = None
+    set_name: str = ""
+
+
+# ---------------------------------------------------------------------- public loaders
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a TOML scene file (one problem).
+
+    Raises:
+        SceneError: the file is missing, unreadable or invalid (names file, key, reason).
+    """
+    path = Path(path)
+    data = _read_file(path, "toml")
+    return scene_from_dict(data, file=path)
+
+
+def load_problem_set(path: str | Path) -> list[Scene]:
+    """Read and validate a problem-set/1 JSON file (see FORMAT.md): one Scene per problem."""
+    path = Path(path)
+    data = _read_file(path, "json")
+    ctx = _Ctx(path)
+    ctx.keys(data, {"format", "robot", "source", "scene", "joint_names", "locked_joints",
+                    "problems", "description"}, "")
+    if data.get("format") != "problem-set/1":
+        raise SceneError(str(path), "format", f"expected 'problem-set/1', got {data.get('format')!r}")
+    robot_spec: dict[str, Any] = {"name": ctx.string(data, "robot", "")}
+    if "locked_joints" in data:
+        robot_spec["locked_joints"] = data["locked_joints"]
+    robot = _robot(ctx, robot_spec, "robot")
+    _check_joint_names(ctx, data, robot)
+    problems = data.get("problems")
+    if not isinstance(problems, list) or not problems:
+        raise SceneError(str(path), "problems", "must be a non-empty list")
+    set_name = str(data.get("scene", path.stem))
+    return [_problem(ctx, robot, p, f"problems[{i}]", set_name) for i, p in enumerate(problems)]
+
+
+def load_any(path: str | Path) -> list[Scene]:
+    """Load a TOML scene (one problem) or a problem-set/1 JSON file, by extension."""
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        return load_problem_set(path)
+    return [load_scene(path)]
+
+
+def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None) -> Scene:
+    """Validate a scene given as a dict with the TOML keys (see the README)."""
+    ctx = _Ctx(Path(file) if file is not None else None)
+    if not isinstance(data, Mapping):
+        raise SceneError(ctx.name, None, "a scene must be a table/dict")
+    ctx.keys(data, _SCENE_KEYS, "")
+    name = ctx.string(data, "name", "")
+    if "robot" not in data:
+        raise SceneError(ctx.name, "robot", "missing (a robot name or a [robot] table)")
+    robot = _robot(ctx, data["robot"], "robot")
+    start = _configuration(ctx, robot, data.get("start"), "start")
+    goal = _goal(ctx, robot, data.get("goal"))
+    obstacles = _obstacles(ctx, data.get("obstacles", []), "obstacles")
+    planner = data.get("planner", {})
+    if not isinstance(planner, Mapping):
+        raise SceneError(ctx.name, "planner", "must be a table")
+    return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
+                 planner=dict(planner), source=ctx.path, set_name=name)
+
+
+# ---------------------------------------------------------------------- validation helpers
+class _Ctx:
+    """Where we are in a file, for error messages."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+
+    @property
+    def name(self) -> str:
+        return str(self.path) if self.path is not None else "<scene>"
+
+    def error(self, key: str, reason: str) -> SceneError:
+        return SceneError(self.name, key, reason)
+
+    def keys(self, data: Mapping[str, Any], allowed: set[str], prefix: str) -> None:
+        for key in data:
+            if key not in allowed:
+                raise self.error(_join(prefix, str(key)),
+                                 f"unknown key; valid keys: {', '.join(sorted(allowed))}")
+
+    def string(self, data: Mapping[str, Any], key: str, prefix: str) -> str:
+        value = data.get(key)
+        if not isinstance(value, str) or not value:
+            raise self.error(_join(prefix, key), f"must be a non-empty string, got {value!r}")
+        return value
+
+    def number(self, value: Any, key: str, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(key, f"must be a number, got {value!r}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise self.error(key, f"must be finite, got {value!r}")
+        if positive and out <= 0:
+            raise self.error(key, f"must be positive, got {value!r}")
+        return out
+
+    def vector(self, value: Any, key: str, n: int, positive: bool = False) -> np.ndarray:
+        if not isinstance(value, list | tuple):
+            raise self.error(key, f"must be a list of {n} numbers, got {value!r}")
+        if len(value) != n:
+            raise self.error(key, f"must have {n} numbers, got {len(value)}")
+        return np.array([self.number(v, f"{key}[{i}]", positive) for i, v in enumerate(value)])
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _read_file(path: Path, kind: str) -> dict[str, Any]:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SceneError(str(path), None, f"cannot read file: {exc.strerror or exc}") from exc
+    try:
+        if kind == "toml":
+            return tomllib.loads(raw.decode("utf-8"))
+        data = json.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SceneError(str(path), None, f"not valid {kind.upper()}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise SceneError(str(path), None, "the top level must be an object")
+    return data
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_robot(key: str) -> Robot:
+    spec = json.loads(key)
+    locked = spec.get("locked_joints")
+    if "urdf" in spec:
+        return Robot.from_urdf(spec["urdf"], srdf=spec.get("srdf"),
+                               package_dirs=spec.get("package_dirs", []),
+                               locked_joints=locked, end_effector=spec.get("end_effector"))
+    return Robot.from_example(spec["name"], locked_joints=locked)
+
+
+def _robot(ctx: _Ctx, spec: Any, key: str) -> Robot:
+    if isinstance(spec, str):
+        spec = {"name": spec}
+    if not isinstance(spec, Mapping):
+        raise ctx.error(key, f"must be a robot name or a table, got {spec!r}")
+    ctx.keys(spec, _ROBOT_KEYS, key)
+    spec = dict(spec)
+    if "urdf" not in spec:
+        name = spec.get("name")
+        if name not in EXAMPLE_ROBOTS:
+            raise ctx.error(_join(key, "name") if "name" in spec else key,
+                            f"unknown robot {name!r}; valid names: {', '.join(EXAMPLE_ROBOTS)}"
+                            " (or give urdf = ...)")
+    else:
+        for k in ("urdf", "srdf"):
+            if k in spec:
+                spec[k] = str(_resolve(ctx, spec[k], _join(key, k)))
+        spec["package_dirs"] = [str(_resolve(ctx, d, _join(key, "package_dirs"), is_dir=True))
+                                for d in spec.get("package_dirs", [])]
+    locked = spec.get("locked_joints")
+    if locked is not None:
+        if not isinstance(locked, Mapping):
+            raise ctx.error(_join(key, "locked_joints"), "must be a table joint name -> value")
+        spec["locked_joints"] = {str(k): ctx.number(v, _join(key, f"locked_joints.{k}"))
+                                 for k, v in locked.items()}
+    try:
+        return _cached_robot(json.dumps(spec, sort_keys=True))
+    except SceneError:
+        raise
+    except Apf3dError as exc:
+        raise ctx.error(key, str(exc)) from exc
+
+
+def _resolve(ctx: _Ctx, value: Any, key: str, is_dir: bool = False) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ctx.error(key, f"must be a path string, got {value!r}")
+    path = Path(value)
+    if not path.is_absolute() and ctx.path is not None:
+        path = ctx.path.parent / path
+    if not (path.is_dir() if is_dir else path.is_file()):
+        raise ctx.error(key, f"{'folder' if is_dir else 'file'} not found: {path}")
+    return path.resolve()
+
+
+def _check_joint_names(ctx: _Ctx, data: Mapping[str, Any], robot: Robot) -> None:
+    names = data.get("joint_names")
+    if names is not None and tuple(names) != robot.joint_names:
+        raise ctx.error("joint_names", f"must be {list(robot.joint_names)}, got {names!r}")
+
+
+def _configuration(ctx: _Ctx, robot: Robot, value: Any, key: str) -> np.ndarray:
+    if value is None:
+        raise ctx.error(key, f"missing ({robot.nq} joint values)")
+    q = ctx.vector(value, key, robot.nq)
+    bad = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+    if bad.size:
+        j = int(bad[0])
+        raise ctx.error(f"{key}[{j}]", f"joint {robot.joint_names[j]} = {q[j]:.6g} is outside its "
+                        f"limits [{robot.lower[j]:.6g}, {robot.upper[j]:.6g}]")
+    return q
+
+
+def _goal(ctx: _Ctx, robot: Robot, value: Any) -> Goal:
+    if not isinstance(value, Mapping):
+        raise ctx.error("goal", "missing or not a table (goal.q or goal.position)")
+    ctx.keys(value, _GOAL_KEYS, "goal")
+    if ("q" in value) == ("position" in value):
+        raise ctx.error("goal", "give exactly one of goal.q and goal.position")
+    if "q" in value:
+        if "orientation_xyzw" in value:
+            raise ctx.error("goal.orientation_xyzw", "only allowed with goal.position")
+        return Goal(q=_configuration(ctx, robot, value["q"], "goal.q"))
+    position = ctx.vector(value["position"], "goal.position", 3)
+    orientation = None
+    if "orientation_xyzw" in value:
+        orientation = _quaternion(ctx, value["orientation_xyzw"], "goal.orientation_xyzw")
+    return Goal(position=position, orientation_xyzw=orientation)
+
+
+def _quaternion(ctx: _Ctx, value: Any, key: str) -> np.ndarray:
+    quat = ctx.vector(value, key, 4)
+    norm = float(np.linalg.norm(quat))
+    if norm < 1e-9:
+        raise ctx.error(key, "zero quaternion")
+    return quat / norm
+
+
+def _obstacles(ctx: _Ctx, value: Any, key: str) -> tuple[Obstacle, ...]:
+    if not isinstance(value, list):
+        raise ctx.error(key, "must be a list of tables")
+    out = [_obstacle(ctx, item, f"{key}[{i}]") for i, item in enumerate(value)]
+    seen: set[str] = set()
+    for i, obs in enumerate(out):
+        if obs.name in seen:
+            raise ctx.error(f"{key}[{i}].name", f"duplicate obstacle name {obs.name!r}")
+        seen.add(obs.name)
+    return tuple(out)
+
+
+def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
+    if not isinstance(item, Mapping):
+        raise ctx.error(key, f"must be a table, got {item!r}")
+    ctx.keys(item, _OBSTACLE_KEYS, key)
+    name = ctx.string(item, "name", key)
+    kind = item.get("type")
+    if kind not in OBSTACLE_TYPES:
+        raise ctx.error(f"{key}.type", f"unknown obstacle type {kind!r}; valid types: "
+                        f"{', '.join(OBSTACLE_TYPES)}")
+    for size_key in _SIZE_KEYS[kind]:
+        if size_key not in item:
+            raise ctx.error(f"{key}.{size_key}", f"missing (required for a {kind})")
+    extra = {"radius", "half_extents", "length", "file", "scale"} - set(_SIZE_KEYS[kind])
+    if kind == "mesh":
+        extra.discard("scale")
+    for k in extra & set(item):
+        raise ctx.error(f"{key}.{k}", f"not a key of a {kind}")
+    args: dict[str, Any] = {
+        "name": name, "type": kind,
+        "position": ctx.vector(item.get("position"), f"{key}.position", 3),
+    }
+    if "quaternion_xyzw" in item:
+        args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"], f"{key}.quaternion_xyzw")
+    if "radius" in _SIZE_KEYS[kind]:
+        args["radius"] = ctx.number(item["radius"], f"{key}.radius", positive=True)
+    if "length" in _SIZE_KEYS[kind]:
+        args["length"] = ctx.number(item["length"], f"{key}.length", positive=True)
+    if kind == "box":
+        args["half_extents"] = ctx.vector(item["half_extents"], f"{key}.half_extents", 3, True)
+    if kind == "mesh":
+        args.update(_mesh_args(ctx, item, key))
+    return Obstacle(**args)
+
+
+def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
+    path = _resolve(ctx, item["file"], f"{key}.file")
+    scale = ctx.vector(item.get("scale", [1.0, 1.0, 1.0]), f"{key}.scale", 3, positive=True)
+    try:
+        mesh = _load_mesh(str(path), tuple(float(s) for s in scale))
+    except Exception as exc:  # coal raises bare RuntimeError/ValueError on bad files
+        raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc}") from exc
+    if mesh.num_tris == 0:
+        raise ctx.error(f"{key}.file", f"mesh {path} has no triangles")
+    return {"file": path, "scale": scale}
+
+
+@functools.lru_cache(maxsize=64)
+def _load_mesh(path: str, scale: tuple[float, float, float]) -> coal.BVHModelBase:
+    return coal.MeshLoader().load(path, np.array(scale))
+
+
+def _problem(ctx: _Ctx, robot: Robot, item: Any, key: str, set_name: str) -> Scene:
+    if not isinstance(item, Mapping):
+        raise ctx.error(key, "must be an object")
+    ctx.keys(item, {"name", "start", "goal", "obstacles", "planner"}, key)
+    name = ctx.string(item, "name", key)
+    start = _configuration(ctx, robot, item.get("start"), f"{key}.start")
+    goal = Goal(q=_configuration(ctx, robot, item.get("goal"), f"{key}.goal"))
+    obstacles = _obstacles(ctx, item.get("obstacles", []), f"{key}.obstacles")
+    return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
+                 planner=dict(item.get("planner", {})), source=ctx.path, set_name=set_name)
+
+
+def problem_names(scenes: Sequence[Scene]) -> list[str]:
+    """Names of the problems, in order."""
+    return [s.name for s in scenes]

@@ -1,0 +1,130 @@
+"""Independent path validation on the exact collision geometry.
+
+This module shares no distance code with the planner: it builds its own pinocchio
+``GeometryModel`` from the robot's exact collision objects (meshes as BVHs, not hulls) and the
+obstacles' exact shapes, interpolates the path so that no joint moves more than ``resolution``
+between two checks, and runs boolean collision checks (environment and self).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from apf3d.exceptions import DimensionMismatch, InvalidParameter, StartInCollision
+from apf3d.result import Collision, Validation
+from apf3d.robot import Robot
+from apf3d.scene import Obstacle, Scene
+
+#: Default maximum joint motion (rad) between two collision checks.
+RESOLUTION = 0.01
+
+
+class CollisionChecker:
+    """Exact collision checks of one robot among static obstacles.
+
+    Args:
+        robot: the robot (its ``collision_model`` is used as is).
+        obstacles: the obstacles (their exact shapes; meshes as BVHs).
+        self_collision: also check the robot's self-collision pairs.
+    """
+
+    def __init__(self, robot: Robot, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+                 self_collision: bool = True) -> None:
+        self.robot = robot
+        self.data = robot.model.createData()
+        self.geom_model = pin.GeometryModel(robot.collision_model)
+        n_robot = len(robot.collision_model.geometryObjects)
+        self._labels = list(robot.link_names)
+        for obs in obstacles:
+            self.geom_model.addGeometryObject(
+                pin.GeometryObject(f"obstacle:{obs.name}", 0, 0, obs.placement, obs.geometry()))
+            self._labels.append(obs.name)
+        self._is_self: list[bool] = []
+        for r in range(n_robot):
+            for o in range(n_robot, len(self._labels)):
+                self.geom_model.addCollisionPair(pin.CollisionPair(r, o))
+                self._is_self.append(False)
+        if self_collision:
+            for a, b in robot.self_pairs:
+                self.geom_model.addCollisionPair(pin.CollisionPair(a, b))
+                self._is_self.append(True)
+        self.geom_data = pin.GeometryData(self.geom_model)
+
+    def first_collision(self, q: np.ndarray) -> tuple[str, str, bool] | None:
+        """(link, other, is_self) of the first colliding pair at ``q``, or None."""
+        if not self.geom_model.collisionPairs:
+            return None
+        hit = pin.computeCollisions(self.robot.model, self.data, self.geom_model, self.geom_data,
+                                    q, True)
+        if not hit:
+            return None
+        for k, res in enumerate(self.geom_data.collisionResults):
+            if res.isCollision():
+                cp = self.geom_model.collisionPairs[k]
+                return self._labels[cp.first], self._labels[cp.second], self._is_self[k]
+        return None  # pragma: no cover - computeCollisions said there was one
+
+    def check_path(self, path: np.ndarray, resolution: float = RESOLUTION) -> Validation:
+        """Check ``path`` densely: at most ``resolution`` (rad) per joint between checks."""
+        checks = 0
+        for step, q in _dense(path, resolution):
+            checks += 1
+            hit = self.first_collision(q)
+            if hit is not None:
+                link, other, is_self = hit
+                return Validation(False, checks, Collision(step, link, other, q.copy(), is_self))
+        return Validation(True, checks)
+
+
+def _dense(path: np.ndarray, resolution: float):
+    """Yield (row index, configuration) along the path, interpolated at ``resolution``."""
+    yield 0, path[0]
+    for i in range(1, len(path)):
+        delta = path[i] - path[i - 1]
+        n = max(1, int(np.ceil(np.max(np.abs(delta)) / resolution - 1e-9)))
+        for k in range(1, n + 1):
+            yield i, path[i - 1] + delta * (k / n)
+
+
+def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obstacle],
+                  path: np.ndarray, resolution: float = RESOLUTION,
+                  self_collision: bool = True) -> Validation:
+    """Check a joint path for collisions on the exact geometry.
+
+    Args:
+        robot: the robot.
+        scene: a scene, or its obstacles.
+        path: (N, nq) configurations (rad).
+        resolution: maximum joint motion (rad) between two checks.
+        self_collision: also check self-collisions.
+
+    Returns:
+        A :class:`~apf3d.result.Validation` naming the first collision (row, link, obstacle).
+    """
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
+        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {path.shape}")
+    if not np.all(np.isfinite(path)):
+        raise InvalidParameter("path has non-finite values")
+    if resolution <= 0:
+        raise InvalidParameter(f"resolution must be positive, got {resolution}")
+    obstacles = scene.obstacles if isinstance(scene, Scene) else tuple(scene)
+    return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution)
+
+
+def check_endpoints(scene: Scene) -> None:
+    """Raise :class:`StartInCollision` if the start or a joint goal collides."""
+    checker = CollisionChecker(scene.robot, scene.obstacles)
+    items = [("start", scene.start)]
+    if scene.goal.q is not None:
+        items.append(("goal.q", scene.goal.q))
+    for key, q in items:
+        hit = checker.first_collision(q)
+        if hit is not None:
+            link, other, is_self = hit
+            kind = "link" if is_self else "obstacle"
+            raise StartInCollision(
+                str(scene.source) if scene.source else scene.name, key,
+                f"{key.split('.')[0]} configuration is in collision: link {link} "
+                f"collides with {kind} {other}")

@@ -1,0 +1,954 @@
+"""Meshcat-based visualisation: self-contained HTML replays and a local live viewer.
+
+This is the only apf3d module that imports meshcat.
+
+* :func:`record_html_from_model` records a robot motion into ONE static HTML file (viewer
+  JavaScript and msgpack scene commands inlined, no server, no network access needed).
+* :class:`LiveViewer` is a thin notebook helper around a meshcat server that listens on
+  127.0.0.1 only. Nothing is started before :meth:`LiveViewer.start` (or a first
+  :meth:`LiveViewer.show`).
+
+Replay pages read optional parameters from the URL hash or query string:
+``#t=1.5`` pauses the animation at 1.5 s, ``#play=0`` keeps it paused at the start and
+``#controls=0`` hides meshcat's control panel (otherwise opened on its "Animations" folder).
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import html
+import ipaddress
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import coal
+import meshcat
+import meshcat.geometry as mg
+import numpy as np
+import pinocchio as pin
+import umsgpack
+from numpy.typing import ArrayLike
+from pinocchio.visualize import MeshcatVisualizer
+
+from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+
+__all__ = ["LiveViewer", "Obstacle", "record_html_from_model"]
+
+Obstacle = tuple[str, coal.CollisionGeometry, pin.SE3, Sequence[float]]
+"""``(name, geometry, placement, rgba)``; ``rgba`` may also be an RGB triple."""
+
+ControlSegment = tuple[ArrayLike, ArrayLike, float]
+"""``(robot_point, obstacle_point, clearance)`` in the world frame, metres."""
+
+DEFAULT_FPS = 30.0
+MAX_FRAMES = 300
+CAMERA_FOV_DEG = 75.0  # meshcat's default PerspectiveCamera
+DEFAULT_CAMERA_DIRECTION = (1.0, -0.75, 0.6)  # world frame, from the target towards the eye
+ROOT = "apf3d"
+_VIEWER_JS = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"
+_NAME_RE = re.compile(r"[^A-Za-z0-9_-]")
+_EXT_FLOAT32 = 0x17  # msgpack ext code the meshcat viewer decodes into a Float32Array
+_TRAIL_COLOR = 0xFF7F0E
+_GOAL_RGBA = (0.1, 0.8, 0.2, 0.85)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def sanitize_name(name: str) -> str:
+    """Return a meshcat path element made of ``[A-Za-z0-9_-]`` only.
+
+    Args:
+        name: Any user-given name (obstacle, geometry, ...).
+
+    Returns:
+        ``name`` with every other character replaced by ``_`` (``"unnamed"`` if empty).
+    """
+    return _NAME_RE.sub("_", str(name)) or "unnamed"
+
+
+def _unique_names(names: Sequence[str]) -> list[str]:
+    """Sanitise names and de-duplicate them with ``_2``, ``_3``... suffixes."""
+    seen: set[str] = set()
+    out = []
+    for name in names:
+        base = candidate = sanitize_name(name)
+        k = 2
+        while candidate in seen:
+            candidate, k = f"{base}_{k}", k + 1
+        seen.add(candidate)
+        out.append(candidate)
+    return out
+
+
+def _rgba(color: Sequence[float]) -> np.ndarray:
+    """Validate a colour given as RGB or RGBA in [0, 1] and return RGBA."""
+    c = np.asarray(color, dtype=float).ravel()
+    if c.size == 3:
+        c = np.append(c, 1.0)
+    if c.size != 4 or not np.all(np.isfinite(c)):
+        raise InvalidParameter(f"a colour must be 3 or 4 finite numbers, got {color!r}")
+    return np.clip(c, 0.0, 1.0)
+
+
+def _hex(rgb: Sequence[float]) -> int:
+    r, g, b = (int(round(255 * float(x))) for x in rgb[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def _f32(values: ArrayLike) -> umsgpack.Ext:
+    """Pack numbers as a msgpack extension the viewer decodes into a Float32Array."""
+    return umsgpack.Ext(_EXT_FLOAT32, np.ascontiguousarray(values, dtype="<f4").tobytes())
+
+
+def _to_three(p: ArrayLike) -> list[float]:
+    """World (z up) point to the coordinates of meshcat's camera frame (three.js, y up)."""
+    x, y, z = (float(v) for v in np.asarray(p, dtype=float))
+    return [x, z, -y]
+
+
+class _RawCommand:
+    """A pre-lowered meshcat command that any meshcat window can ``send``."""
+
+    def __init__(self, data: dict[str, Any]) -> None:
+        self.data = data
+
+    def lower(self) -> dict[str, Any]:
+        return self.data
+
+
+class _RecordingWindow:
+    """A meshcat window that records msgpack-encoded commands instead of sending them."""
+
+    def __init__(self) -> None:
+        self.commands: list[bytes] = []
+
+    def send(self, command: Any) -> None:
+        self.commands.append(umsgpack.packb(command.lower()))
+
+
+class _GeometryLoader(MeshcatVisualizer):
+    """Pinocchio's GeometryObject -> meshcat conversion, at a node path we choose."""
+
+    def __init__(self, viewer: meshcat.Visualizer) -> None:
+        super().__init__(pin.Model())
+        self.viewer = viewer
+        self.node_path = ""
+
+    def getViewerNodeName(self, geometry_object: pin.GeometryObject, geometry_type: Any) -> str:  # noqa: N802
+        return self.node_path
+
+    def load(self, path: str, geometry_object: pin.GeometryObject, color: ArrayLike | None) -> None:
+        """Send ``set_object`` for ``geometry_object`` at ``path`` (pinocchio warns if unsupported)."""
+        self.node_path = path
+        self.loadViewerGeometryObject(geometry_object, pin.GeometryType.VISUAL, color)
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+@dataclass
+class _Motion:
+    """Everything sampled from the path that the scene and the animation need."""
+
+    times: np.ndarray  # (K,) seconds, of the kept frames
+    frames: np.ndarray  # (K,) indices into the path
+    poses: np.ndarray  # (K, G, 7) xyz + quaternion (x, y, z, w) per robot geometry
+    ee: np.ndarray | None  # (N, 3) end-effector positions over the whole path
+    scales: np.ndarray  # (G, 3) mesh scales
+    obstacle_poses: np.ndarray | None = None  # (K, O, 7)
+    extra_points: list[np.ndarray] = field(default_factory=list)
+
+
+def _check_times(t: ArrayLike | None, n: int) -> np.ndarray:
+    if t is None:
+        return np.arange(n, dtype=float) / DEFAULT_FPS
+    times = np.asarray(t, dtype=float).ravel()
+    if times.shape != (n,):
+        raise DimensionMismatch(f"t must have one time per path step ({n}), got {times.shape}")
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
+        raise InvalidParameter("t must be finite and non-decreasing")
+    return times - times[0]
+
+
+def _check_path(model: pin.Model, q_path: ArrayLike) -> np.ndarray:
+    q = np.asarray(q_path, dtype=float)
+    if q.ndim == 1:
+        q = q[None, :]
+    if q.ndim != 2 or q.shape[1] != model.nq or q.shape[0] == 0:
+        raise DimensionMismatch(f"q_path must have shape (N>=1, nq={model.nq}), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise InvalidParameter("q_path contains NaN or infinite values")
+    return q
+
+
+def _frame_indices(n: int, max_frames: int) -> np.ndarray:
+    """At most ``max_frames`` evenly spread step indices, always keeping the first and last."""
+    if n <= max_frames:
+        return np.arange(n)
+    return np.unique(np.round(np.linspace(0, n - 1, max(2, max_frames))).astype(int))
+
+
+def _ee_frame_id(model: pin.Model, end_effector: str | None) -> int:
+    if end_effector is None:
+        return model.nframes - 1
+    if not model.existFrame(end_effector):
+        names = ", ".join(f.name for f in model.frames)
+        raise FrameNotFound(f"unknown end-effector frame {end_effector!r}; frames: {names}")
+    return model.getFrameId(end_effector)
+
+
+def _sample_motion(
+    model: pin.Model,
+    geometry_model: pin.GeometryModel,
+    q: np.ndarray,
+    times: np.ndarray,
+    ee_frame: int | None,
+    max_frames: int,
+) -> _Motion:
+    """Run forward kinematics along the path and collect geometry and end-effector poses."""
+    data, gdata = model.createData(), geometry_model.createData()
+    frames = _frame_indices(len(q), max_frames)
+    keep = {int(i): k for k, i in enumerate(frames)}
+    poses = np.empty((len(frames), geometry_model.ngeoms, 7))
+    ee = np.empty((len(q), 3)) if ee_frame is not None else None
+    for i, qi in enumerate(q):
+        pin.forwardKinematics(model, data, qi)
+        if ee is not None:
+            ee[i] = pin.updateFramePlacement(model, data, ee_frame).translation
+        if i in keep:
+            pin.updateGeometryPlacements(model, data, geometry_model, gdata)
+            poses[keep[i]] = [pin.SE3ToXYZQUAT(m) for m in gdata.oMg]
+    scales = np.array([g.meshScale for g in geometry_model.geometryObjects]).reshape(-1, 3)
+    return _Motion(times[frames], frames, poses, ee, scales)
+
+
+def _obstacle_poses(
+    obstacles: Sequence[Obstacle], placements: Sequence[Sequence[pin.SE3]] | None, frames: np.ndarray
+) -> np.ndarray | None:
+    if placements is None or not obstacles:
+        return None
+    if any(len(step) != len(obstacles) for step in placements):
+        raise DimensionMismatch("each step of obstacle_placements needs one SE3 per obstacle")
+    if max(frames) >= len(placements):
+        raise DimensionMismatch("obstacle_placements must have one entry per path step")
+    return np.array([[pin.SE3ToXYZQUAT(m) for m in placements[i]] for i in frames])
+
+
+# --------------------------------------------------------------------------- camera
+
+
+def _quat_to_matrix(qs: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (x, y, z, w) to (..., 3, 3) rotation matrices."""
+    x, y, z, w = np.moveaxis(qs, -1, 0)
+    return np.stack(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    ).transpose(*range(2, qs.ndim + 1), 0, 1)
+
+
+def _local_corners(geometries: Sequence[coal.CollisionGeometry]) -> np.ndarray:
+    """(G, 8, 3) corners of each geometry's local AABB (NaN for unbounded geometries)."""
+    out = np.full((len(geometries), 8, 3), np.nan)
+    signs = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=float)
+    for g, geom in enumerate(geometries):
+        with contextlib.suppress(Exception):
+            geom.computeLocalAABB()
+            lo, hi = np.asarray(geom.aabb_local.min_), np.asarray(geom.aabb_local.max_)
+            if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.ptp([lo, hi]) < 1e3:
+                out[g] = lo + signs * (hi - lo)
+    return out
+
+
+def _world_corners(corners: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Corners (G, 8, 3) placed at poses (K, G, 7): finite world points, shape (M, 3)."""
+    rot = _quat_to_matrix(poses[..., 3:])  # (K, G, 3, 3)
+    pts = np.einsum("kgij,gcj->kgci", rot, corners) + poses[:, :, None, :3]
+    pts = pts.reshape(-1, 3)
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def fit_camera(
+    points: ArrayLike,
+    direction: ArrayLike = DEFAULT_CAMERA_DIRECTION,
+    *,
+    fov_deg: float = CAMERA_FOV_DEG,
+    aspect: float = 1.0,
+    margin: float = 1.08,
+    target: ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Place a perspective camera so that all ``points`` fit in its view.
+
+    Args:
+        points: (M, 3) world points to frame (e.g. bounding-box corners).
+        direction: World direction from the target towards the camera.
+        fov_deg: Vertical field of view of the camera.
+        aspect: Width / height the fit must hold for (1.0 is safe for landscape views).
+        margin: Extra distance factor (> 1 leaves a border).
+        target: Look-at point; default the centre of the points' bounding box.
+
+    Returns:
+        ``(target, eye)`` world positions.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    c = 0.5 * (pts.min(0) + pts.max(0)) if target is None else np.asarray(target, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    right = np.cross(-d, [0.0, 0.0, 1.0])
+    right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-9 else np.array([0, 1.0, 0])
+    up = np.cross(right, -d)
+    rel = pts - c
+    tan_v = math.tan(math.radians(fov_deg) / 2)
+    depth = rel @ d
+    need = np.maximum(np.abs(rel @ right) / (aspect * tan_v), np.abs(rel @ up) / tan_v) + depth
+    dist = max(float(need.max()) * margin, 0.05)
+    return c, c + dist * d
+
+
+# --------------------------------------------------------------------------- scene
+
+
+def _geometry_object(name: str, geometry: coal.CollisionGeometry, placement: pin.SE3, color):
+    go = pin.GeometryObject(name, 0, pin.SE3(placement), geometry)
+    go.meshColor = _rgba(color)
+    return go
+
+
+def _node_matrix(pose: np.ndarray, scale: ArrayLike) -> np.ndarray:
+    m = pin.XYZQUATToSE3(pose).homogeneous
+    m[:3, :3] = m[:3, :3] * np.asarray(scale, dtype=float)[None, :]
+    return m
+
+
+def _load_robot(
+    vis: meshcat.Visualizer,
+    geometry_model: pin.GeometryModel,
+    poses: np.ndarray,
+    scales: np.ndarray,
+    color: Sequence[float] | None,
+) -> list[str]:
+    """Send every robot geometry at its first pose; return the node paths."""
+    loader = _GeometryLoader(vis)
+    objs = geometry_model.geometryObjects
+    paths = [f"{ROOT}/robot/{n}" for n in _unique_names([g.name for g in objs])]
+    rgba = None if color is None else _rgba(color)
+    for g, (path, go) in enumerate(zip(paths, objs, strict=True)):
+        loader.load(path, go, rgba)
+        vis[path].set_transform(_node_matrix(poses[g], scales[g]))
+    return paths
+
+
+def _load_obstacles(vis: meshcat.Visualizer, obstacles: Sequence[Obstacle]) -> list[str]:
+    """Send the obstacles at their (first) placements; return the node paths."""
+    loader = _GeometryLoader(vis)
+    paths = [f"{ROOT}/obstacles/{n}" for n in _unique_names([o[0] for o in obstacles])]
+    for path, (name, geometry, placement, color) in zip(paths, obstacles, strict=True):
+        go = _geometry_object(sanitize_name(name), geometry, placement, color)
+        loader.load(path, go, None)
+        vis[path].set_transform(pin.SE3(placement).homogeneous)
+    return paths
+
+
+def _load_markers(vis: meshcat.Visualizer, motion: _Motion, goal, trail: bool, radius: float):
+    """Goal sphere, end-effector trail (a line through all EE positions) and EE marker."""
+    if goal is not None:
+        c = _GOAL_RGBA
+        vis[f"{ROOT}/goal"].set_object(
+            mg.Sphere(radius), mg.MeshPhongMaterial(color=_hex(c), opacity=c[3])
+        )
+        vis[f"{ROOT}/goal"].set_transform(pin.SE3(np.eye(3), np.asarray(goal)).homogeneous)
+    if trail and motion.ee is not None and len(motion.ee) > 1:
+        geom = mg.PointsGeometry(motion.ee.T.astype(np.float32))
+        vis[f"{ROOT}/trail"].set_object(mg.Line(geom, mg.LineBasicMaterial(color=_TRAIL_COLOR)))
+    if trail and motion.ee is not None:
+        marker = mg.MeshPhongMaterial(color=_TRAIL_COLOR)
+        vis[f"{ROOT}/ee_marker"].set_object(mg.Sphere(0.4 * radius), marker)
+        vis[f"{ROOT}/ee_marker"].set_transform(pin.SE3(np.eye(3), motion.ee[0]).homogeneous)
+
+
+def _set_camera(vis: meshcat.Visualizer, target: np.ndarray, eye: np.ndarray) -> None:
+    """Camera through the scene tree: ``/Cameras/default`` at the origin, eye as a property.
+
+    meshcat's orbit controls look at the world origin; a page script (or the user) moves
+    that target, which is why the eye is given in absolute coordinates here.
+    """
+    vis["/Cameras/default"].set_transform(np.eye(4))
+    vis["/Cameras/default/rotated/<object>"].set_property("position", _to_three(eye))
+
+
+# --------------------------------------------------------------------------- animation
+
+
+def _track(name: str, jstype: str, times: np.ndarray, values: ArrayLike) -> dict[str, Any]:
+    """A three.js keyframe track in JSON form with Float32 ``times``/``values``."""
+    if jstype == "bool":
+        return {"name": "." + name, "type": jstype, "times": _f32(times), "values": list(values)}
+    return {"name": "." + name, "type": jstype, "times": _f32(times), "values": _f32(values)}
+
+
+def _clip(path: str, tracks: list[dict[str, Any]]) -> dict[str, Any]:
+    return {"path": f"/meshcat/{path}", "clip": {"fps": 1.0, "name": "default", "tracks": tracks}}
+
+
+def _pose_clips(paths: Sequence[str], times: np.ndarray, poses: np.ndarray) -> list[dict]:
+    """Position and quaternion tracks for nodes with poses (K, P, 7)."""
+    return [
+        _clip(
+            path,
+            [
+                _track("position", "vector3", times, poses[:, j, :3]),
+                _track("quaternion", "quaternion", times, poses[:, j, 3:]),
+            ],
+        )
+        for j, path in enumerate(paths)
+    ]
+
+
+def _clearance_rgb(c: float, lo: float, hi: float) -> tuple[float, float, float]:
+    """Red at ``c <= lo``, yellow half way, green at ``c >= hi``."""
+    s = 0.0 if hi <= lo else min(max((c - lo) / (hi - lo), 0.0), 1.0)
+    return (1.0, 2.0 * s, 0.0) if s < 0.5 else (2.0 * (1.0 - s), 0.85, 0.0)
+
+
+def _segment_keys(seg: ControlSegment | None, lo: float, hi: float) -> list[float]:
+    """position(3), quaternion(4), scale(3), rgb(3), visible(1) of a unit cylinder."""
+    if seg is None:
+        return [0.0] * 6 + [1.0, 1.0, 1e-6, 1.0, 0.0, 0.0, 0.0, 0.0]
+    a, b = np.asarray(seg[0], dtype=float), np.asarray(seg[1], dtype=float)
+    v = b - a
+    length = float(np.linalg.norm(v))
+    quat = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), v) if length > 1e-9 else None
+    q = [0.0, 0.0, 0.0, 1.0] if quat is None else list(quat.coeffs())
+    rgb = _clearance_rgb(float(seg[2]), lo, hi)
+    return [*(0.5 * (a + b)), *q, 1.0, max(length, 1e-6), 1.0, *rgb, 1.0]
+
+
+def _control_point_clips(
+    vis: meshcat.Visualizer,
+    control_points: Sequence[Sequence[ControlSegment]],
+    motion: _Motion,
+    clearance_range: tuple[float, float],
+    radius: float,
+) -> list[dict]:
+    """One cylinder per segment slot, animated (pose, length, colour, visibility)."""
+    steps = [list(control_points[i]) for i in motion.frames]
+    slots = max((len(s) for s in steps), default=0)
+    clips = []
+    for k in range(slots):
+        keys = np.array([_segment_keys(s[k] if k < len(s) else None, *clearance_range) for s in steps])
+        path = f"{ROOT}/control_points/segment_{k}"
+        vis[path].set_object(mg.Cylinder(1.0, radius), mg.MeshPhongMaterial(color=0xFFFFFF))
+        t = motion.times
+        tracks = [
+            _track("position", "vector3", t, keys[:, 0:3]),
+            _track("quaternion", "quaternion", t, keys[:, 3:7]),
+            _track("scale", "vector3", t, keys[:, 7:10]),
+            _track("material.color", "color", t, keys[:, 10:13]),
+            _track("visible", "bool", t, [bool(x) for x in keys[:, 13]]),
+        ]
+        clips.append(_clip(f"{path}/<object>", tracks))
+        motion.extra_points.append(keys[keys[:, 13] > 0, 0:3])
+    return clips
+
+
+def _send_animation(vis: meshcat.Visualizer, clips: list[dict], play: bool) -> None:
+    if clips:
+        cmd = {
+            "type": "set_animation",
+            "path": "",
+            "animations": clips,
+            "options": {"play": bool(play), "repetitions": 1},
+        }
+        vis.window.send(_RawCommand(cmd))
+
+
+# --------------------------------------------------------------------------- recording
+
+
+@dataclass
+class _SceneOptions:
+    obstacles: Sequence[Obstacle] = ()
+    goal_position: ArrayLike | None = None
+    trail: bool = True
+    control_points: Sequence[Sequence[ControlSegment]] | None = None
+    obstacle_placements: Sequence[Sequence[pin.SE3]] | None = None
+    robot_color: Sequence[float] | None = None
+    clearance_range: tuple[float, float] = (0.0, 0.2)
+    marker_radius: float = 0.03
+    background: Sequence[float] | None = None
+    grid: bool = True
+    play: bool = True
+
+
+def _build_scene(
+    vis: meshcat.Visualizer, geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions
+) -> np.ndarray:
+    """Send the whole scene and its animation; return the world points to frame."""
+    if opt.background is not None:
+        rgb = [float(x) for x in _rgba(opt.background)[:3]]
+        vis["/Background"].set_property("top_color", rgb)
+        vis["/Background"].set_property("bottom_color", rgb)
+    if not opt.grid:
+        vis["/Grid"].set_property("visible", False)
+    robot = _load_robot(vis, geometry_model, motion.poses[0], motion.scales, opt.robot_color)
+    obstacles = _load_obstacles(vis, opt.obstacles)
+    _load_markers(vis, motion, opt.goal_position, opt.trail, opt.marker_radius)
+    clips = _pose_clips(robot, motion.times, motion.poses)
+    if motion.obstacle_poses is not None:
+        clips += _pose_clips(obstacles, motion.times, motion.obstacle_poses)
+    if opt.trail and motion.ee is not None and len(motion.frames) > 1:
+        ee = motion.ee[motion.frames]
+        clips.append(_clip(f"{ROOT}/ee_marker", [_track("position", "vector3", motion.times, ee)]))
+    if opt.control_points is not None:
+        if len(opt.control_points) <= int(motion.frames[-1]):
+            raise DimensionMismatch("control_points must have one entry per path step")
+        clips += _control_point_clips(
+            vis, opt.control_points, motion, opt.clearance_range, 0.15 * opt.marker_radius
+        )
+    _send_animation(vis, clips, opt.play)
+    return _framing_points(geometry_model, motion, opt)
+
+
+def _framing_points(geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions):
+    """World points the camera must see: robot over the path, obstacles, goal, trail."""
+    pts = [_world_corners(_local_corners([g.geometry for g in geometry_model.geometryObjects]),
+                          motion.poses)]
+    if opt.obstacles:
+        poses = motion.obstacle_poses
+        if poses is None:
+            poses = np.array([[pin.SE3ToXYZQUAT(pin.SE3(o[2])) for o in opt.obstacles]])
+        pts.append(_world_corners(_local_corners([o[1] for o in opt.obstacles]), poses))
+    if opt.goal_position is not None:
+        pts.append(np.asarray(opt.goal_position, dtype=float).reshape(1, 3))
+    if motion.ee is not None:
+        pts.append(motion.ee)
+    pts += motion.extra_points
+    pts = np.concatenate([p.reshape(-1, 3) for p in pts if p.size])
+    return pts if len(pts) else np.zeros((1, 3))
+
+
+def _viewer_js() -> str:
+    js = _VIEWER_JS.read_text(encoding="utf-8")
+    return re.sub(r"</(script)", r"<\\/\1", js, flags=re.IGNORECASE)
+
+
+_PAGE_SCRIPT = """
+(function () {
+  "use strict";
+  var data = JSON.parse(document.getElementById("apf3d-data").textContent);
+  var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+  window.viewer = viewer;
+  function bytes(s) {
+    var bin = atob(s), out = new Uint8Array(bin.length);
+    for (var i = 0; i < bin.length; i++) { out[i] = bin.charCodeAt(i); }
+    return out;
+  }
+  data.commands.forEach(function (c) { viewer.handle_command_bytearray(bytes(c)); });
+  var tg = data.camera_target, cam = viewer.camera;
+  var aspect = window.innerWidth / Math.max(1, window.innerHeight);
+  var s = aspect < 1 ? 1 / aspect : 1;  // the fit in Python assumed width >= height
+  cam.position.set(tg[0] + s * (cam.position.x - tg[0]), tg[1] + s * (cam.position.y - tg[1]),
+                   tg[2] + s * (cam.position.z - tg[2]));
+  viewer.controls.target.set(tg[0], tg[1], tg[2]);
+  viewer.controls.update();
+  var params = new URLSearchParams((location.hash || location.search).replace(/^[#?]/, ""));
+  var anim = viewer.animator;
+  if (params.has("t") && isFinite(parseFloat(params.get("t")))) {
+    var t = parseFloat(params.get("t"));
+    anim.pause(); anim.seek(t); anim.display_progress(t);
+  } else if (params.get("play") === "0") {
+    anim.pause(); anim.seek(0);
+  }
+  if (params.get("controls") !== "0") {
+    try { viewer.gui.open(); viewer.gui.__folders.Scene.close(); } catch (e) { /* GUI API */ }
+  }
+  window.apf3d = {viewer: viewer, duration: data.duration,
+                  seek: function (t) { anim.pause(); anim.seek(t); anim.display_progress(t); }};
+  viewer.set_dirty();
+})();
+"""
+
+_PAGE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{title}</title>
+<style>
+body {{ margin: 0; overflow: hidden; font-family: sans-serif; }}
+#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+#apf3d-title {{ position: absolute; left: 8px; top: 6px; padding: 2px 6px; font-size: 14px;
+  color: #fff; background: rgba(0, 0, 0, 0.35); border-radius: 3px; pointer-events: none; }}
+</style>
+</head>
+<body>
+<div id="meshcat-pane"></div>
+<div id="apf3d-title">{title}</div>
+<!-- Viewer: meshcat (MIT) bundle main.min.js; licences: meshcat/viewer/dist/*LICENSE* -->
+<script>
+{viewer_js}
+</script>
+<script id="apf3d-data" type="application/json">{data}</script>
+<script>{page_script}</script>
+</body>
+</html>
+"""
+
+
+def _render_page(title: str, commands: list[bytes], target: np.ndarray, duration: float) -> str:
+    data = {
+        "commands": [base64.b64encode(c).decode("ascii") for c in commands],
+        "camera_target": _to_three(target),
+        "duration": float(duration),
+    }
+    blob = json.dumps(data, separators=(",", ":")).replace("<", "\\u003c")
+    return _PAGE.format(
+        title=html.escape(str(title), quote=True),
+        viewer_js=_viewer_js(),
+        data=blob,
+        page_script=_PAGE_SCRIPT,
+    )
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same directory."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _prepare_motion(
+    model: pin.Model,
+    geometry_model: pin.GeometryModel,
+    q_path: ArrayLike,
+    t: ArrayLike | None,
+    end_effector: str | None,
+    opt: _SceneOptions,
+    max_frames: int,
+) -> _Motion:
+    q = _check_path(model, q_path)
+    times = _check_times(t, len(q))
+    ee_frame = _ee_frame_id(model, end_effector) if (opt.trail or end_effector) else None
+    motion = _sample_motion(model, geometry_model, q, times, ee_frame, max_frames)
+    motion.obstacle_poses = _obstacle_poses(opt.obstacles, opt.obstacle_placements, motion.frames)
+    return motion
+
+
+def record_html_from_model(
+    out_path: str | os.PathLike[str],
+    model: pin.Model,
+    geometry_model: pin.GeometryModel,
+    q_path: ArrayLike,
+    *,
+    obstacles: Sequence[Obstacle] = (),
+    end_effector: str | None = None,
+    goal_position: ArrayLike | None = None,
+    t: ArrayLike | None = None,
+    title: str = "apf3d replay",
+    trail: bool = True,
+    control_points: Sequence[Sequence[ControlSegment]] | None = None,
+    obstacle_placements: Sequence[Sequence[pin.SE3]] | None = None,
+    robot_color: Sequence[float] | None = None,
+    clearance_range: tuple[float, float] = (0.0, 0.2),
+    background: Sequence[float] | None = None,
+    grid: bool = True,
+    max_frames: int = MAX_FRAMES,
+    camera_direction: ArrayLike = DEFAULT_CAMERA_DIRECTION,
+) -> Path:
+    """Record a robot motion as one self-contained, offline HTML replay (no server started).
+
+    Args:
+        out_path: HTML file to write (atomically; parent directories are created).
+        model: Kinematic model; ``q_path`` columns follow its ``nq``.
+        geometry_model: Geometry to draw (collision model for small files, or visual model).
+        q_path: (N, nq) configurations.
+        obstacles: ``(name, coal geometry, SE3 placement, rgba)`` items.
+        end_effector: Frame whose trail is drawn; default the model's last frame.
+        goal_position: Optional (3,) world position drawn as a small sphere.
+        t: Optional (N,) non-decreasing times in seconds; default 30 steps per second.
+        title: Page title and caption (HTML-escaped).
+        trail: Draw the end-effector trail and a marker following the end effector.
+        control_points: Optional per-step lists of ``(robot_point, obstacle_point,
+            clearance)``, drawn as segments coloured red (close) to green (far).
+        obstacle_placements: Optional per-step lists of SE3 (one per obstacle) for
+            moving obstacles.
+        robot_color: Optional RGB(A) overriding the geometry colours.
+        clearance_range: Clearances mapped to red and to green.
+        background: Optional flat RGB background instead of meshcat's gradient.
+        grid: Show meshcat's ground grid.
+        max_frames: Maximum number of animation keyframes (the path is subsampled).
+        camera_direction: World direction from the scene centre towards the camera.
+
+    Returns:
+        The path of the written file.
+
+    Raises:
+        DimensionMismatch: ``q_path``, ``t`` or per-step inputs have wrong shapes.
+        InvalidParameter: Non-finite values, decreasing times or invalid colours.
+        FrameNotFound: ``end_effector`` is not a frame of ``model``.
+    """
+    opt = _SceneOptions(
+        obstacles=list(obstacles), goal_position=goal_position, trail=trail,
+        control_points=control_points, obstacle_placements=obstacle_placements,
+        robot_color=robot_color, clearance_range=clearance_range, background=background,
+        grid=grid,
+    )  # fmt: skip
+    motion = _prepare_motion(model, geometry_model, q_path, t, end_effector, opt, max_frames)
+    window = _RecordingWindow()
+    vis = meshcat.Visualizer(window=window)
+    points = _build_scene(vis, geometry_model, motion, opt)
+    target, eye = fit_camera(points, camera_direction)
+    _set_camera(vis, target, eye)
+    out = Path(out_path)
+    _atomic_write(out, _render_page(title, window.commands, target, float(motion.times[-1])))
+    return out
+
+
+# --------------------------------------------------------------------------- live viewer
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _local_bridge_class() -> type:
+    """A meshcat ZMQ/websocket bridge whose web server listens on ``self.host`` only.
+
+    meshcat's own bridge binds its ZMQ socket to the host but calls ``app.listen(port)``
+    without an address, which makes tornado listen on every interface (0.0.0.0:7000).
+    """
+    import tornado.web
+    from meshcat.servers import zmqserver as zs
+
+    class _LocalApp(tornado.web.Application):
+        bind_address = "127.0.0.1"
+
+        def listen(self, port: int, address: str | None = None, **kwargs: Any):
+            return super().listen(port, address=self.bind_address, **kwargs)
+
+    class _LocalBridge(zs.ZMQWebSocketBridge):
+        def make_app(self) -> tornado.web.Application:
+            static = {"path": zs.VIEWER_ROOT, "default_filename": zs.VIEWER_HTML}
+            app = _LocalApp(
+                [
+                    (r"/static/(.*)", zs.StaticFileHandlerNoCache, static),
+                    (r"/", zs.WebSocketHandler, {"bridge": self}),
+                ]
+            )
+            app.bind_address = self.host
+            return app
+
+    return _LocalBridge
+
+
+def _serve_main(argv: Sequence[str] | None = None) -> None:
+    """Entry point of the server subprocess: ``<host> [port]``; prints the two URLs."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    host = args[0] if args else "127.0.0.1"
+    port = int(args[1]) if len(args) > 1 and args[1] else None
+    bridge = _local_bridge_class()(host=host, port=port)
+    sys.stdout.write(f"zmq_url={bridge.zmq_url}\nweb_url={bridge.web_url}\n")
+    sys.stdout.flush()
+    with contextlib.suppress(KeyboardInterrupt):
+        bridge.run()
+
+
+class LiveViewer:
+    """A meshcat server on the local machine only, for notebooks and scripts.
+
+    Nothing starts at construction: :meth:`start` (called by :meth:`show` when needed)
+    launches the server as a subprocess that listens on ``host`` (127.0.0.1 by default,
+    not meshcat's 0.0.0.0), connects a meshcat client and exposes :attr:`url`.
+
+    Example:
+        >>> viewer = LiveViewer()  # doctest: +SKIP
+        >>> viewer.show(model, collision_model, q0, obstacles=obstacles)  # doctest: +SKIP
+        >>> viewer.animate(q_path)  # doctest: +SKIP
+        >>> viewer.close()  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int | None = None,
+        *,
+        allow_remote: bool = False,
+        start_timeout: float = 20.0,
+    ) -> None:
+        """Configure (not start) the viewer.
+
+        Args:
+            host: Address the server listens on; must be a loopback address unless
+                ``allow_remote`` is set.
+            port: Web port; default the first free port from 7000.
+            allow_remote: Accept a non-loopback ``host`` (exposes the viewer on the network).
+            start_timeout: Seconds to wait for the server to announce its URLs.
+
+        Raises:
+            InvalidParameter: A non-loopback host without ``allow_remote``, or a bad port.
+        """
+        if not _is_loopback(host) and not allow_remote:
+            raise InvalidParameter(
+                f"host {host!r} is not a loopback address; pass allow_remote=True to expose it"
+            )
+        if port is not None and not 0 < int(port) < 65536:
+            raise InvalidParameter(f"port must be in 1..65535, got {port}")
+        self.host, self.port, self.start_timeout = host, port, float(start_timeout)
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._vis: meshcat.Visualizer | None = None
+        self._scene: tuple[pin.Model, pin.GeometryModel, _SceneOptions] | None = None
+        self.zmq_url: str | None = None
+        self.web_url: str | None = None
+
+    @property
+    def started(self) -> bool:
+        """Whether the server subprocess is running."""
+        return self._proc is not None and self._proc.poll() is None
+
+    @property
+    def url(self) -> str | None:
+        """The viewer's web URL once started."""
+        return self.web_url
+
+    def server_command(self) -> list[str]:
+        """The command line :meth:`start` runs (no server is started by calling this)."""
+        code = "from apf3d.visualization import _serve_main; _serve_main()"
+        return [sys.executable, "-u", "-c", code, self.host, str(self.port or "")]
+
+    def start(self) -> LiveViewer:
+        """Start the server subprocess and connect to it (no-op if already started)."""
+        if self.started:
+            return self
+        env = dict(os.environ)
+        pkg_parent = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [pkg_parent, env.get("PYTHONPATH")]))
+        self._proc = subprocess.Popen(
+            self.server_command(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            env=env, start_new_session=True,
+        )  # fmt: skip
+        self.zmq_url, self.web_url = self._read_urls()
+        with contextlib.redirect_stdout(None):  # meshcat prints the URL
+            self._vis = meshcat.Visualizer(zmq_url=self.zmq_url)
+        return self
+
+    def _read_urls(self) -> tuple[str, str]:
+        assert self._proc is not None and self._proc.stdout is not None
+        urls: dict[str, str] = {}
+        deadline = time.monotonic() + self.start_timeout
+        while len(urls) < 2:
+            line = self._proc.stdout.readline().decode("utf-8", "replace").strip()
+            if "=" in line:
+                key, value = line.split("=", 1)
+                urls[key] = value
+            if (not line and self._proc.poll() is not None) or time.monotonic() > deadline:
+                self.close()
+                raise RuntimeError("the meshcat server did not start")
+        return urls["zmq_url"], urls["web_url"]
+
+    @property
+    def visualizer(self) -> meshcat.Visualizer:
+        """The connected :class:`meshcat.Visualizer` (starts the server if needed)."""
+        if self._vis is None or not self.started:
+            self.start()
+        assert self._vis is not None
+        return self._vis
+
+    def show(
+        self,
+        model: pin.Model,
+        geometry_model: pin.GeometryModel,
+        q: ArrayLike | None = None,
+        *,
+        obstacles: Sequence[Obstacle] = (),
+        goal_position: ArrayLike | None = None,
+        robot_color: Sequence[float] | None = None,
+    ) -> LiveViewer:
+        """(Re)load the robot at ``q`` (default neutral), the obstacles and the goal."""
+        vis = self.visualizer
+        vis[ROOT].delete()
+        q0 = pin.neutral(model) if q is None else q
+        opt = _SceneOptions(
+            obstacles=list(obstacles), goal_position=goal_position, trail=False,
+            robot_color=robot_color,
+        )  # fmt: skip
+        motion = _prepare_motion(model, geometry_model, q0, None, None, opt, MAX_FRAMES)
+        points = _build_scene(vis, geometry_model, motion, opt)
+        _set_camera(vis, *fit_camera(points, target=np.zeros(3)))  # orbit target = origin
+        self._scene = (model, geometry_model, opt)
+        return self
+
+    def animate(
+        self,
+        q_path: ArrayLike,
+        *,
+        t: ArrayLike | None = None,
+        end_effector: str | None = None,
+        trail: bool = True,
+        control_points: Sequence[Sequence[ControlSegment]] | None = None,
+        obstacle_placements: Sequence[Sequence[pin.SE3]] | None = None,
+        play: bool = True,
+    ) -> LiveViewer:
+        """Send ``q_path`` as a meshcat animation of the scene given to :meth:`show`."""
+        if self._scene is None:
+            raise InvalidParameter("call show(model, geometry_model, ...) before animate()")
+        model, geometry_model, shown = self._scene
+        opt = _SceneOptions(
+            obstacles=shown.obstacles, goal_position=shown.goal_position, trail=trail,
+            control_points=control_points, obstacle_placements=obstacle_placements,
+            robot_color=shown.robot_color, play=play,
+        )  # fmt: skip
+        motion = _prepare_motion(model, geometry_model, q_path, t, end_effector, opt, MAX_FRAMES)
+        vis = self.visualizer
+        vis[ROOT].delete()
+        _build_scene(vis, geometry_model, motion, opt)
+        return self
+
+    def close(self) -> None:
+        """Stop the server subprocess started by this viewer."""
+        proc, self._proc, self._vis = self._proc, None, None
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if proc is not None and proc.stdout is not None:
+            proc.stdout.close()
+
+    def __enter__(self) -> LiveViewer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
