@@ -92,12 +92,7 @@ class DistanceModel:
         self.geom_model = pin.GeometryModel()
         self._robot_geoms, self._robot_names = self._add_robot(robot, mode)
         self._obstacle_geoms = [self._add_obstacle(o) for o in obstacles]
-        objs = self.geom_model.geometryObjects
-        self._obs_center = np.array(
-            [objs[g].placement.act(_aabb_center(objs[g].geometry)) for g in self._obstacle_geoms]
-        ).reshape(-1, 3)
-        self._obs_radius = np.array([_bounding_radius(objs[g].geometry)
-                                     for g in self._obstacle_geoms])
+        self._set_obstacle_bounds(obstacles)
         self._env_pairs = self._add_pairs(
             [(r, o) for r in self._robot_geoms for o in self._obstacle_geoms]
         )
@@ -132,6 +127,23 @@ class DistanceModel:
                                   obstacle.convex_geometry())
         return int(self.geom_model.addGeometryObject(geom))
 
+    def _set_obstacle_bounds(self, obstacles: tuple[Obstacle, ...] | list[Obstacle]) -> None:
+        """Each obstacle is bounded by an oriented box (half extents h) grown by a radius r."""
+        objs = self.geom_model.geometryObjects
+        centers, rots, halves, radii = [], [], [], []
+        for obs, g in zip(obstacles, self._obstacle_geoms, strict=True):
+            placement = objs[g].placement
+            half, radius, local = _obstacle_bound(obs, objs[g].geometry)
+            centers.append(placement.act(local))
+            rots.append(placement.rotation)
+            halves.append(half)
+            radii.append(radius)
+        self._obs_center = np.array(centers).reshape(-1, 3)
+        self._obs_rot = np.array(rots).reshape(-1, 3, 3)
+        self._obs_half = np.array(halves).reshape(-1, 3)
+        self._obs_radius = np.array(radii)
+        self._all_spheres = not np.any(self._obs_half)
+
     def _add_pairs(self, pairs: list[tuple[int, int]]) -> np.ndarray:
         start = len(self.geom_model.collisionPairs)
         for a, b in pairs:
@@ -150,7 +162,7 @@ class DistanceModel:
         self._rob_center = np.array(centers).reshape(-1, 3)
         self._rob_radius = np.array(radii)
         self._rob_joint = self._geom_joint[self._robot_geoms]
-        self._env_radius = (self._rob_radius[:, None] + self._obs_radius[None, :]).ravel()
+        self._env_radius = self._rob_radius[:, None] + self._obs_radius[None, :]
         cps = self.geom_model.collisionPairs
         self._pair_joint1 = np.array([self._geom_joint[cp.first] for cp in cps], dtype=int)
         self._pair_joint2 = np.array([self._geom_joint[cp.second] for cp in cps], dtype=int)
@@ -194,7 +206,12 @@ class DistanceModel:
         if self._env_pairs.size == 0:
             return self._env_pairs, float("inf")
         diff = centers[:, None, :] - self._obs_center[None, :, :]
-        bound = np.sqrt(np.einsum("roi,roi->ro", diff, diff)).ravel() - self._env_radius
+        if self._all_spheres:
+            local = diff
+        else:
+            local = np.abs(np.einsum("oji,roj->roi", self._obs_rot, diff)) - self._obs_half
+            np.maximum(local, 0.0, out=local)
+        bound = (np.sqrt(np.einsum("roi,roi->ro", local, local)) - self._env_radius).ravel()
         near = bound <= self.influence_distance
         far = bound[~near]
         return np.flatnonzero(near), float(far.min()) if far.size else float("inf")
@@ -290,6 +307,23 @@ def _bounding_radius(shape: coal.CollisionGeometry) -> float:
     """Radius (m) of a sphere around the shape's local AABB centre that contains it."""
     shape.computeLocalAABB()
     return float(shape.aabb_radius)
+
+
+def _obstacle_bound(obstacle: Obstacle, shape: coal.CollisionGeometry
+                    ) -> tuple[np.ndarray, float, np.ndarray]:
+    """(half extents, radius, local centre) of a box-plus-radius bound of an obstacle."""
+    zero = np.zeros(3)
+    if obstacle.type == "sphere":
+        return zero, obstacle.radius, zero
+    if obstacle.type == "box":
+        return np.asarray(obstacle.half_extents, dtype=float), 0.0, zero
+    if obstacle.type == "capsule":
+        return np.array([0.0, 0.0, 0.5 * obstacle.length]), obstacle.radius, zero
+    if obstacle.type == "cylinder":
+        return np.array([obstacle.radius, obstacle.radius, 0.5 * obstacle.length]), 0.0, zero
+    shape.computeLocalAABB()
+    box = shape.aabb_local
+    return 0.5 * (np.asarray(box.max_) - np.asarray(box.min_)), 0.0, _aabb_center(shape)
 
 
 def _aabb_center(shape: coal.CollisionGeometry) -> np.ndarray:

@@ -38,7 +38,10 @@ def attractive(
     Returns:
         (forces (P, 3), potential).
     """
-    dist = np.sqrt(np.einsum("ij,ij->i", error, error))
+    sq = np.einsum("ij,ij->i", error, error)
+    if sq.max(initial=0.0) <= conic_distance**2:  # all quadratic: the common case near the goal
+        return -gain * error, float(0.5 * gain * sq.sum())
+    dist = np.sqrt(sq)
     far = dist > conic_distance
     scale = np.where(far, conic_distance / np.maximum(dist, 1e-12), 1.0)
     potential = np.where(far, conic_distance * dist - 0.5 * conic_distance**2, 0.5 * dist**2)
@@ -73,7 +76,7 @@ def joint_limit(
         margin: rho (rad), the barrier acts within this distance of a limit.
         gain: K_lim.
     """
-    if margin <= 0 or gain <= 0:
+    if margin <= 0 or gain <= 0 or (np.min(q - lower) >= margin and np.min(upper - q) >= margin):
         return np.zeros_like(q), 0.0
     d_lo = np.maximum(q - lower, MIN_DISTANCE)
     d_hi = np.maximum(upper - q, MIN_DISTANCE)
@@ -107,4 +110,5 @@ def joint_moment(
         restricted to the joints that support the point.
     """
     wrench = np.concatenate([forces, cross(points, forces)], axis=1)
-    return np.einsum("pk,pk->k", wrench @ jacobian, support[joints])
+    # einsum, not matmul: tiny BLAS calls are slow, and erratic when threads contend.
+    return np.einsum("pi,ik,pk->k", wrench, jacobian, support[joints], optimize=False)

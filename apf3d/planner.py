@@ -71,6 +71,9 @@ class PlannerOptions:
         joint_limit_gain: K_lim of the joint-limit barrier.
         goal_repulsion_scaling: for joint goals, repulsion is multiplied by
             ``min(1, |q - q_goal| / this)`` (rad); 0 disables.
+        goal_repulsion_distance: for position goals, repulsion is multiplied by
+            ``min(1, |p_ee - p_goal| / this)`` (m), so the field vanishes at the goal and a goal
+            near an obstacle stays reachable (after Ge and Cui, 2000); 0 disables.
         goal_connect: for joint goals, try the straight segment to the goal when the arm has
             come closer; taken when collision-free.
         orientation_point_offset: distance (m) of the two hand-frame attraction points from the
@@ -96,6 +99,7 @@ class PlannerOptions:
     joint_limit_margin: float = 0.1
     joint_limit_gain: float = 1e-4
     goal_repulsion_scaling: float = 0.5
+    goal_repulsion_distance: float = 0.2
     goal_connect: bool = True
     orientation_point_offset: float = 0.1
     validate: bool = True
@@ -124,7 +128,7 @@ class PlannerOptions:
                 raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)!r}")
         for name in ("repulsive_gain", "self_repulsive_gain", "self_influence_distance",
                      "stall_step", "joint_limit_margin", "joint_limit_gain",
-                     "goal_repulsion_scaling"):
+                     "goal_repulsion_scaling", "goal_repulsion_distance"):
             if getattr(self, name) < 0:
                 raise InvalidParameter(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -246,36 +250,47 @@ class PotentialField:
         f_att, u_att = fields.attractive(points - self._att_goal, opts.attractive_gain,
                                          opts.conic_distance)
         contacts = dm.contacts(rot, trans)
-        f_rep, p_rep, j_rep, u_rep = self._repulsion(q, contacts)
-        moment = fields.joint_moment(
-            np.asarray(dm.data.J), dm.support, np.concatenate([points, p_rep]),
-            np.concatenate([f_att, f_rep]), np.concatenate([self._att_joint, j_rep]))
+        goal_distance = self.goal_distance(q, points)
+        jac = np.asarray(dm.data.J)
+        if contacts.pair.size:
+            f_rep, p_rep, j_rep, u_rep = self._repulsion(q, contacts, goal_distance)
+            moment = fields.joint_moment(
+                jac, dm.support, np.concatenate([points, p_rep]),
+                np.concatenate([f_att, f_rep]), np.concatenate([self._att_joint, j_rep]))
+        else:
+            moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
+            u_rep = 0.0
         f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
                                           opts.joint_limit_gain)
         state = FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
-                           self.goal_distance(q, points), contacts)
+                           goal_distance, contacts)
         return state, points
 
-    def _repulsion(self, q: np.ndarray, c: Contacts
+    def _repulsion(self, q: np.ndarray, c: Contacts, goal_distance: float
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Forces, application points and joints of the repulsion, and its potential."""
         opts = self.options
         gain = np.where(c.is_self, opts.self_repulsive_gain, opts.repulsive_gain)
         influence = np.where(c.is_self, opts.self_influence_distance, opts.influence_distance)
         mag, u_rep = fields.repulsive(c.distance, 1.0, influence)
-        mag = mag * gain * self._goal_scale(q)
+        scale = self._goal_scale(q, goal_distance)
+        mag = mag * gain * scale
         force = mag[:, None] * c.normal
         selfs = np.flatnonzero(c.is_self)
         points = np.concatenate([c.point, c.other[selfs]])
         forces = np.concatenate([force, -force[selfs]])
         joints = np.concatenate([c.joint, c.other_joint[selfs]])
-        return forces, points, joints, float(u_rep * opts.repulsive_gain)
+        return forces, points, joints, float(u_rep * opts.repulsive_gain * scale)
 
-    def _goal_scale(self, q: np.ndarray) -> float:
-        scale = self.options.goal_repulsion_scaling
-        if self.goal.q is None or scale <= 0:
-            return 1.0
-        return float(min(1.0, np.linalg.norm(q - self.goal.q) / scale))
+    def _goal_scale(self, q: np.ndarray, goal_distance: float) -> float:
+        """Repulsion factor that vanishes at the goal (1 far from it)."""
+        if self.goal.q is not None:
+            scale = self.options.goal_repulsion_scaling
+            dist = float(np.linalg.norm(q - self.goal.q))
+        else:
+            scale = self.options.goal_repulsion_distance
+            dist = goal_distance
+        return 1.0 if scale <= 0 else min(1.0, dist / scale)
 
     def step(self, q: np.ndarray, state: FieldState, scale: float = 1.0) -> np.ndarray:
         """The bounded batch update of eq. 22, clamped into the joint limits.

@@ -157,14 +157,43 @@ def load_scene(path: str | Path) -> Scene:
 
 
 def load_problem_set(path: str | Path) -> list[Scene]:
-    """Read and validate a problem-set/1 JSON file (see FORMAT.md): one Scene per problem."""
+    """Read and validate a problem-set/1 JSON file (see FORMAT.md): one Scene per problem.
+
+    Raises:
+        SceneError: the file or one of its problems is invalid. To keep the valid problems of a
+            set with a few invalid ones (a benchmark), use :func:`load_problem_entry`.
+    """
+    _, problems = _problem_set_header(Path(path))
+    return [load_problem_entry(path, i) for i in range(len(problems))]
+
+
+def load_problem_entry(path: str | Path, index: int) -> Scene:
+    """Problem ``index`` of a problem-set/1 file, or the scene of a TOML file (index 0)."""
     path = Path(path)
+    if path.suffix.lower() != ".json":
+        if index != 0:
+            raise SceneError(str(path), None, f"a TOML scene has one problem, not {index + 1}")
+        return load_scene(path)
+    (robot, set_name), problems = _problem_set_header(path)
+    if not 0 <= index < len(problems):
+        raise SceneError(str(path), "problems", f"no problem {index} (has {len(problems)})")
+    return _problem(_Ctx(path), robot, problems[index], f"problems[{index}]", set_name)
+
+
+def _problem_set_header(path: Path) -> tuple[tuple[Robot, str], list[Any]]:
+    stat = path.stat() if path.exists() else None
+    return _cached_header(str(path), stat.st_mtime_ns if stat else 0)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_header(file: str, mtime_ns: int) -> tuple[tuple[Robot, str], list[Any]]:
+    path = Path(file)
     data = _read_file(path, "json")
     ctx = _Ctx(path)
     ctx.keys(data, {"format", "robot", "source", "scene", "joint_names", "locked_joints",
                     "problems", "description"}, "")
     if data.get("format") != "problem-set/1":
-        raise SceneError(str(path), "format", f"expected 'problem-set/1', got {data.get('format')!r}")
+        raise SceneError(file, "format", f"expected 'problem-set/1', got {data.get('format')!r}")
     robot_spec: dict[str, Any] = {"name": ctx.string(data, "robot", "")}
     if "locked_joints" in data:
         robot_spec["locked_joints"] = data["locked_joints"]
@@ -172,9 +201,8 @@ def load_problem_set(path: str | Path) -> list[Scene]:
     _check_joint_names(ctx, data, robot)
     problems = data.get("problems")
     if not isinstance(problems, list) or not problems:
-        raise SceneError(str(path), "problems", "must be a non-empty list")
-    set_name = str(data.get("scene", path.stem))
-    return [_problem(ctx, robot, p, f"problems[{i}]", set_name) for i, p in enumerate(problems)]
+        raise SceneError(file, "problems", "must be a non-empty list")
+    return (robot, str(data.get("scene", path.stem))), problems
 
 
 def load_any(path: str | Path) -> list[Scene]:

@@ -18,11 +18,13 @@ from __future__ import annotations
 import base64
 import contextlib
 import html
+import io
 import ipaddress
 import json
 import math
 import os
 import re
+import struct
 import subprocess
 import sys
 import tempfile
@@ -118,6 +120,28 @@ def _to_three(p: ArrayLike) -> list[float]:
     return [x, z, -y]
 
 
+def _stl_triangles(data: bytes) -> np.ndarray:
+    """(T, 3, 3) triangle vertices of a binary or ASCII STL file."""
+    if len(data) >= 84:
+        (count,) = struct.unpack_from("<I", data, 80)
+        if len(data) == 84 + 50 * count:
+            rec = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+            return np.frombuffer(data, dtype=rec, count=count, offset=84)["v"].astype(float)
+    text = data.decode("ascii", errors="replace")
+    nums = re.findall(r"vertex\s+(\S+)\s+(\S+)\s+(\S+)", text)
+    return np.array(nums, dtype=float).reshape(-1, 3, 3)
+
+
+def _stl_with_normals(data: bytes) -> bytes:
+    """A binary STL of the same triangles with facet normals computed from the vertices."""
+    tri = _stl_triangles(data)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    rec = np.zeros(len(tri), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["n"], rec["v"] = n, tri
+    return b"apf3d binary STL".ljust(80, b" ") + struct.pack("<I", len(tri)) + rec.tobytes()
+
+
 class _RawCommand:
     """A pre-lowered meshcat command that any meshcat window can ``send``."""
 
@@ -146,11 +170,24 @@ class _GeometryLoader(MeshcatVisualizer):
         self.viewer = viewer
         self.node_path = ""
 
-    def getViewerNodeName(self, geometry_object: pin.GeometryObject, geometry_type: Any) -> str:  # noqa: N802
+    def getViewerNodeName(self, geometry_object: pin.GeometryObject, geometry_type: Any) -> str:
         return self.node_path
 
+    def loadMeshFromFile(self, geometry_object: pin.GeometryObject) -> Any:
+        """As pinocchio's, but STL files get their facet normals recomputed.
+
+        Many STL exporters write zero normals, which three.js renders black.
+        """
+        if Path(geometry_object.meshPath).suffix.lower() == ".stl":
+            data = _stl_with_normals(Path(geometry_object.meshPath).read_bytes())
+            return mg.StlMeshGeometry.from_stream(io.BytesIO(data))
+        return super().loadMeshFromFile(geometry_object)
+
     def load(self, path: str, geometry_object: pin.GeometryObject, color: ArrayLike | None) -> None:
-        """Send ``set_object`` for ``geometry_object`` at ``path`` (pinocchio warns if unsupported)."""
+        """Send ``set_object`` for ``geometry_object`` at ``path``.
+
+        Pinocchio's loader warns (and sends nothing) for unsupported geometries.
+        """
         self.node_path = path
         self.loadViewerGeometryObject(geometry_object, pin.GeometryType.VISUAL, color)
 
@@ -235,7 +272,9 @@ def _sample_motion(
 
 
 def _obstacle_poses(
-    obstacles: Sequence[Obstacle], placements: Sequence[Sequence[pin.SE3]] | None, frames: np.ndarray
+    obstacles: Sequence[Obstacle],
+    placements: Sequence[Sequence[pin.SE3]] | None,
+    frames: np.ndarray,
 ) -> np.ndarray | None:
     if placements is None or not obstacles:
         return None
@@ -282,6 +321,21 @@ def _world_corners(corners: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
+def _fit_distance(
+    rel: np.ndarray, basis: np.ndarray, tans: np.ndarray, margin: float
+) -> tuple[float, np.ndarray]:
+    """Eye distance fitting points ``rel`` (relative to the target), and a re-centring shift.
+
+    ``basis`` rows are the camera's right, up and towards-eye unit vectors; the shift moves
+    the target so that the perspective image of the points is centred.
+    """
+    xy, depth = rel @ basis[:2].T, rel @ basis[2]
+    dist = max(float((np.abs(xy) / tans + depth[:, None]).max()) * margin, 0.05)
+    img = xy / np.maximum(dist - depth, 1e-6)[:, None]  # tangent-space image coordinates
+    mid = 0.5 * (img.min(0) + img.max(0)) * dist
+    return dist, mid @ basis[:2]
+
+
 def fit_camera(
     points: ArrayLike,
     direction: ArrayLike = DEFAULT_CAMERA_DIRECTION,
@@ -311,11 +365,12 @@ def fit_camera(
     right = np.cross(-d, [0.0, 0.0, 1.0])
     right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-9 else np.array([0, 1.0, 0])
     up = np.cross(right, -d)
-    rel = pts - c
-    tan_v = math.tan(math.radians(fov_deg) / 2)
-    depth = rel @ d
-    need = np.maximum(np.abs(rel @ right) / (aspect * tan_v), np.abs(rel @ up) / tan_v) + depth
-    dist = max(float(need.max()) * margin, 0.05)
+    tans = np.array([aspect, 1.0]) * math.tan(math.radians(fov_deg) / 2)
+    basis = np.stack([right, up, d])
+    dist, shift = _fit_distance(pts - c, basis, tans, margin)
+    for _ in range(3 if target is None else 0):  # re-centre on the perspective image
+        c = c + shift
+        dist, shift = _fit_distance(pts - c, basis, tans, margin)
     return c, c + dist * d
 
 
@@ -449,7 +504,9 @@ def _control_point_clips(
     slots = max((len(s) for s in steps), default=0)
     clips = []
     for k in range(slots):
-        keys = np.array([_segment_keys(s[k] if k < len(s) else None, *clearance_range) for s in steps])
+        keys = np.array(
+            [_segment_keys(s[k] if k < len(s) else None, *clearance_range) for s in steps]
+        )
         path = f"{ROOT}/control_points/segment_{k}"
         vis[path].set_object(mg.Cylinder(1.0, radius), mg.MeshPhongMaterial(color=0xFFFFFF))
         t = motion.times
@@ -525,8 +582,11 @@ def _build_scene(
 
 def _framing_points(geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions):
     """World points the camera must see: robot over the path, obstacles, goal, trail."""
-    pts = [_world_corners(_local_corners([g.geometry for g in geometry_model.geometryObjects]),
-                          motion.poses)]
+    pts = [
+        _world_corners(
+            _local_corners([g.geometry for g in geometry_model.geometryObjects]), motion.poses
+        )
+    ]
     if opt.obstacles:
         poses = motion.obstacle_poses
         if poses is None:

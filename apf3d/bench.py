@@ -1,0 +1,185 @@
+"""Benchmark runner behind ``apf3d bench``: problem-set/1 files and TOML scenes.
+
+Problems run one per task, in this process or in any ``concurrent.futures.Executor`` (a
+``ProcessPoolExecutor`` for ``--workers N``; a Dask or Ray executor spreads a large benchmark
+over a cluster). Every reported success is re-validated here with a fresh exact collision check
+at half the planner's validation resolution, so a false success cannot hide.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from apf3d.exceptions import Apf3dError
+from apf3d.scene import load_any
+
+PLANNERS = ("apf",)
+
+#: Resolution (rad) of the benchmark's own re-validation of every success.
+RECHECK_RESOLUTION = 0.005
+
+
+@dataclass(frozen=True)
+class Task:
+    """One problem to run: the file, the problem index and the planner options."""
+
+    file: str
+    index: int
+    planner: str
+    options: tuple[tuple[str, Any], ...] = ()
+
+
+def list_tasks(files: Sequence[str | Path], planner: str = "apf",
+               options: dict[str, Any] | None = None) -> list[Task]:
+    """One task per problem of every file (problem-set/1 JSON or TOML scene)."""
+    tasks = []
+    opts = tuple(sorted((options or {}).items()))
+    for f in files:
+        n = _count_problems(Path(f))
+        tasks += [Task(str(f), i, planner, opts) for i in range(n)]
+    return tasks
+
+
+def _count_problems(path: Path) -> int:
+    if path.suffix.lower() != ".json":
+        return 1
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+        return len(data["problems"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise Apf3dError(f"{path}: cannot read problem set: {exc}") from exc
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one problem; invalid input is reported as status ``INVALID``, never raised."""
+    from apf3d.planner import plan
+    from apf3d.scene import load_problem_entry
+    from apf3d.validate import validate_path
+
+    try:
+        scene = load_problem_entry(task.file, task.index)
+        result = plan(scene, dict(task.options) or None)
+    except Apf3dError as exc:
+        return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
+                "status": "INVALID", "success": False, "error": str(exc),
+                "planning_time_s": None, "iterations": 0, "path": []}
+    false_success = False
+    if result.success:
+        recheck = validate_path(scene.robot, scene, result.path, RECHECK_RESOLUTION)
+        false_success = not recheck.valid
+    return {
+        "set": scene.set_name or Path(task.file).stem, "name": scene.name,
+        "status": result.status.value, "success": bool(result.success),
+        "false_success": false_success,
+        "collision": str(result.validation.collision) if result.validation.collision else None,
+        "planning_time_s": result.planning_time_s, "iterations": result.iterations,
+        "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,
+        "path": result.path.tolist(),
+    }
+
+
+def run_benchmark(
+    tasks: Sequence[Task],
+    executor: cf.Executor | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run the tasks (in order of the result list), optionally on an executor."""
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    if executor is None:
+        for i, task in enumerate(tasks):
+            results[i] = run_task(task)
+            if progress:
+                progress(i + 1, len(tasks))
+    else:
+        futures = {executor.submit(run_task, t): i for i, t in enumerate(tasks)}
+        for done, fut in enumerate(cf.as_completed(futures), 1):
+            results[futures[fut]] = fut.result()
+            if progress:
+                progress(done, len(tasks))
+    return [r for r in results if r is not None]
+
+
+def summarize(problems: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per-set (and overall ``"all"``) solved %, times, path lengths and clearances."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for p in problems:
+        groups.setdefault(p["set"], []).append(p)
+        groups.setdefault("all", []).append(p)
+    return {name: _summary(items) for name, items in groups.items()}
+
+
+def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
+    valid = [p for p in items if p["status"] != "INVALID"]
+    solved = [p for p in valid if p["success"]]
+    times = np.array([p["planning_time_s"] for p in solved], dtype=float)
+    lengths = np.array([p["path_length_rad"] for p in solved], dtype=float)
+    clear = np.array([p["min_clearance_m"] for p in solved], dtype=float)
+    return {
+        "problems": len(items), "invalid": len(items) - len(valid), "solved": len(solved),
+        "solved_pct": 100.0 * len(solved) / len(valid) if valid else 0.0,
+        "false_successes": sum(1 for p in valid if p.get("false_success")),
+        "reached_but_colliding": sum(1 for p in valid
+                                     if p["status"] == "REACHED" and not p["success"]),
+        "median_time_s": float(np.median(times)) if times.size else None,
+        "p95_time_s": float(np.percentile(times, 95)) if times.size else None,
+        "median_path_length_rad": float(np.median(lengths)) if lengths.size else None,
+        "min_clearance_m": float(clear.min()) if clear.size else None,
+    }
+
+
+def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
+    """A plain-text table of :func:`summarize` output."""
+    head = (f"{'planner':<8} {'set':<18} {'solved':>11} {'invalid':>7} {'median ms':>10} "
+            f"{'p95 ms':>9} {'path rad':>9} {'min clear mm':>12} {'false succ':>10}")
+    lines = [head, "-" * len(head)]
+    order = sorted(k for k in summary if k != "all") + ["all"]
+    for name in order:
+        s = summary[name]
+        n_valid = s["problems"] - s["invalid"]
+        lines.append(
+            f"{planner:<8} {name:<18} {s['solved']:>4}/{n_valid:<3} {s['solved_pct']:>3.0f}% "
+            f"{s['invalid']:>6} {_ms(s['median_time_s']):>10} {_ms(s['p95_time_s']):>9} "
+            f"{_num(s['median_path_length_rad'], 2):>9} "
+            f"{_num(None if s['min_clearance_m'] is None else 1000 * s['min_clearance_m'], 1):>12} "
+            f"{s['false_successes']:>10}")
+    return "\n".join(lines)
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{1000 * x:.1f}"
+
+
+def _num(x: float | None, digits: int) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def progress_bar(stream: TextIO = sys.stderr) -> Callable[[int, int], None]:
+    """A text progress bar on ``stream``."""
+
+    def show(done: int, total: int) -> None:
+        width = 30
+        filled = int(width * done / max(total, 1))
+        stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        if done == total:
+            stream.write("\n")
+        stream.flush()
+
+    return show
+
+
+def make_executor(workers: int) -> cf.Executor | None:
+    """A process pool for ``workers > 1``, else None (run in this process)."""
+    return cf.ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+
+
+__all__ = ["Task", "format_table", "list_tasks", "load_any", "make_executor", "progress_bar",
+           "run_benchmark", "run_task", "summarize"]

@@ -1,0 +1,236 @@
+"""The ``apf3d`` command line.
+
+Exit codes: 0 success, 1 valid input but not solved, 2 invalid input (one line on stderr, never a
+traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from apf3d.exceptions import Apf3dError
+
+EXIT_OK, EXIT_UNSOLVED, EXIT_INVALID = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits 2 with one line on stderr."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"apf3d: error: {message}\n")
+        raise SystemExit(EXIT_INVALID)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = _Parser(prog="apf3d", description="Artificial potential field planning for arms.")
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    p = sub.add_parser("plan", help="plan one TOML scene")
+    p.add_argument("scene", help="scene file (.toml)")
+    p.add_argument("--out", help="write the result as JSON")
+    p.add_argument("--html", help="write a self-contained HTML replay")
+    p.add_argument("--plot", help="write a PNG figure of the run (needs matplotlib)")
+    p.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
+                   help="override a planner option (repeatable), e.g. --set max_iterations=500")
+
+    b = sub.add_parser("bench", help="run problem-set/1 files and TOML scenes")
+    b.add_argument("files", nargs="+")
+    b.add_argument("--planner", default="apf", help="planner(s), comma-separated")
+    b.add_argument("--workers", type=int, default=1)
+    b.add_argument("--out", help="write BENCH.json")
+    b.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
+    b.add_argument("--every", type=int, default=1, help="run every k-th problem")
+    b.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
+
+    f = sub.add_parser("profile", help="time one full APF step")
+    f.add_argument("--robot", default="panda")
+    f.add_argument("--obstacles", type=int, nargs="+", default=[10])
+    f.add_argument("--samples", type=int, default=300)
+    f.add_argument("--control-points", default="nearest", choices=["nearest", "paper"])
+    f.add_argument("--out", help="write PROFILE.json")
+
+    m = sub.add_parser("import-mbm", help="convert MotionBenchMaker YAML problems")
+    m.add_argument("source", help="archive (.tar.bz2/.tar.gz/.tar) or directory")
+    m.add_argument("out_dir")
+
+    fg = sub.add_parser("figure", help="draw a planar scene run like the paper's Fig. 6-8")
+    fg.add_argument("scene")
+    fg.add_argument("--out", required=True, help="PNG file")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``apf3d`` console script."""
+    args = build_parser().parse_args(argv)
+    if args.version:
+        from apf3d import __version__
+
+        print(__version__)
+        return EXIT_OK
+    if not args.command:
+        build_parser().print_help()
+        return EXIT_INVALID
+    handlers = {"plan": _plan, "bench": _bench, "profile": _profile,
+                "import-mbm": _import_mbm, "figure": _figure}
+    try:
+        return int(handlers[args.command](args))
+    except Apf3dError as exc:
+        sys.stderr.write(f"apf3d: error: {_one_line(exc)}\n")
+        return EXIT_INVALID
+    except OSError as exc:
+        sys.stderr.write(f"apf3d: error: {exc.filename or ''}: {exc.strerror or exc}\n")
+        return EXIT_INVALID
+    except KeyboardInterrupt:
+        sys.stderr.write("apf3d: interrupted\n")
+        return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
+    from apf3d.exceptions import InvalidParameter
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise InvalidParameter(f"--set expects OPTION=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key.strip()] = raw
+    return out
+
+
+def _check_writable(path: str | None) -> None:
+    from apf3d.exceptions import InvalidParameter
+
+    if path is None:
+        return
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise InvalidParameter(f"cannot write {path}: folder {parent} does not exist")
+    if Path(path).is_dir():
+        raise InvalidParameter(f"cannot write {path}: it is a folder")
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from apf3d.planner import plan
+    from apf3d.scene import load_scene
+
+    for out in (args.out, args.html, args.plot):
+        _check_writable(out)
+    scene = load_scene(args.scene)
+    result = plan(scene, _parse_sets(args.set) or None)
+    print(f"scene: {scene.name}  robot: {scene.robot.name}")
+    print(f"status: {result.status.value}  success: {result.success}")
+    print(f"iterations: {result.iterations}  planning time: {result.planning_time_s * 1e3:.1f} ms")
+    print(f"minimum clearance: {result.min_clearance * 1e3:.1f} mm  "
+          f"path length: {result.path_length:.3f} rad")
+    if result.validation.collision is not None:
+        print(f"validation: {result.validation.collision}")
+    if args.out:
+        result.save(args.out)
+    if args.html:
+        from apf3d.visualization import record_html
+
+        record_html(result, scene, args.html)
+    if args.plot:
+        from apf3d.plots import plot_result
+
+        plot_result(result, scene, args.plot)
+    return EXIT_OK if result.success else EXIT_UNSOLVED
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from apf3d import bench
+    from apf3d.result import write_json_atomic
+
+    _check_writable(args.out)
+    planners = [p.strip() for p in args.planner.split(",") if p.strip()]
+    for p in planners:
+        if p not in bench.PLANNERS:
+            from apf3d.exceptions import InvalidParameter
+
+            raise InvalidParameter(f"unknown planner {p!r}; valid: {', '.join(bench.PLANNERS)}")
+    options = _parse_sets(args.set)
+    out: dict[str, Any] = {"planners": planners, "runs": {}}
+    for planner in planners:
+        tasks = _select(bench.list_tasks(args.files, planner, options), args.limit, args.every)
+        with bench.make_executor(args.workers) or _NullContext() as ex:
+            problems = bench.run_benchmark(tasks, ex, bench.progress_bar())
+        summary = bench.summarize(problems)
+        print(bench.format_table(summary, planner))
+        out["runs"][planner] = {"problems": problems, "summary": summary}
+    if args.out:
+        first = out["runs"][planners[0]]
+        write_json_atomic(args.out, {"planner": planners[0], "problems": first["problems"],
+                                     "summary": first["summary"], "runs": out["runs"]})
+    return EXIT_OK
+
+
+def _select(tasks: list, limit: int, every: int) -> list:
+    by_file: dict[str, list] = {}
+    for t in tasks:
+        by_file.setdefault(t.file, []).append(t)
+    chosen = []
+    for items in by_file.values():
+        items = items[:: max(1, every)]
+        chosen += items[:limit] if limit > 0 else items
+    return chosen
+
+
+class _NullContext:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _profile(args: argparse.Namespace) -> int:
+    from apf3d.profile import format_profile, profile_step
+    from apf3d.result import write_json_atomic
+
+    _check_writable(args.out)
+    rows = [profile_step(args.robot, n, samples=args.samples, control_points=args.control_points)
+            for n in args.obstacles]
+    print(format_profile(rows))
+    if args.out:
+        write_json_atomic(args.out, rows[0] if len(rows) == 1 else {"runs": rows})
+    return EXIT_OK
+
+
+def _import_mbm(args: argparse.Namespace) -> int:
+    from apf3d.mbm_import import convert_mbm
+
+    for path in convert_mbm(args.source, args.out_dir):
+        print(path)
+    return EXIT_OK
+
+
+def _figure(args: argparse.Namespace) -> int:
+    from apf3d.planner import plan
+    from apf3d.plots import plot_planar_run
+    from apf3d.scene import load_scene
+
+    _check_writable(args.out)
+    scene = load_scene(args.scene)
+    result = plan(scene)
+    plot_planar_run(result, scene, args.out)
+    print(f"{scene.name}: {result.status.value}, min clearance {result.min_clearance * 1e3:.1f} mm"
+          f" -> {args.out}")
+    return EXIT_OK if result.success else EXIT_UNSOLVED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,143 @@
+"""``apf3d profile``: the cost of one full APF step, with a per-part breakdown and the C++ floor.
+
+The problem: ``N`` spheres of radius 0.05 m uniform in [0.2, 0.8] x [-0.5, 0.5] x [0, 1] m
+(seed 0), random in-limit configurations (seed 1), a joint goal. One step is everything an
+iteration does: kinematics and Jacobians, the broad phase, coal's nearest points, the fields,
+``M = sum J^T F`` and the bounded update. The brute-force floor is the bare C++ work of
+``computeJointJacobians + updateFramePlacements + updateGeometryPlacements + computeDistances``
+over every robot-obstacle pair (convex hulls), timed in the same run.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from apf3d.planner import PlannerOptions, PotentialField
+from apf3d.robot import Robot
+from apf3d.scene import Goal, Obstacle
+
+
+def random_spheres(n: int, seed: int = 0, radius: float = 0.05) -> list[Obstacle]:
+    """``n`` spheres uniform in [0.2, 0.8] x [-0.5, 0.5] x [0, 1] m."""
+    rng = np.random.default_rng(seed)
+    centers = rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.0], size=(n, 3))
+    return [Obstacle(name=f"sphere{i}", type="sphere", position=c, radius=radius)
+            for i, c in enumerate(centers)]
+
+
+def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats: int = 5,
+                 control_points: str = "nearest") -> dict[str, Any]:
+    """Median and p95 microseconds of one APF step, a breakdown, and the brute-force floor."""
+    robot = Robot.from_example(robot_name)
+    obstacles = random_spheres(n_obstacles)
+    rng = np.random.default_rng(1)
+    qs = rng.uniform(robot.lower, robot.upper, size=(samples, robot.nq))
+    goal = Goal(q=np.clip(robot.q0, robot.lower, robot.upper))
+    field = PotentialField(robot, obstacles, goal, PlannerOptions(control_points=control_points))
+    step_us = np.array([_time_step(field, q, repeats) for q in qs])
+    parts = _breakdown(field, qs, repeats)
+    floor = _brute_force_us(robot, obstacles, qs[: min(samples, 50)], repeats)
+    median = float(np.median(step_us))
+    return {
+        "robot": robot_name, "obstacles": n_obstacles, "control_points": control_points,
+        "samples": samples, "median_step_us": median,
+        "p95_step_us": float(np.percentile(step_us, 95)),
+        "brute_force_us": floor, "ratio_to_brute_force": median / floor if floor else None,
+        "breakdown": parts,
+    }
+
+
+def _time_step(field: PotentialField, q: np.ndarray, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, _ = field.evaluate(q)
+        field.step(q, state)
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best
+
+
+def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str, float]:
+    """Median microseconds of each part of a step, timed one after the other."""
+    dm = field.distance
+    names = ("kinematics", "joint_poses", "broad_phase", "narrow_phase", "fields_and_update")
+    times: dict[str, list[float]] = {k: [] for k in names}
+    for q in qs:
+        best = dict.fromkeys(names, np.inf)
+        for _ in range(repeats):
+            t = [time.perf_counter()]
+            dm.update(q)
+            t.append(time.perf_counter())
+            rot, trans = dm.joint_poses()
+            t.append(time.perf_counter())
+            centers = dm.robot_sphere_centers(rot, trans)
+            env, lower = dm._env_candidates(centers)
+            sel = dm._self_candidates(centers)
+            t.append(time.perf_counter())
+            pairs = np.concatenate([dm._env_pairs[env], dm._self_pairs[sel]])
+            if pairs.size:
+                pin.updateGeometryPlacements(dm.model, dm.data, dm.geom_model, dm.geom_data)
+            dm._narrow_phase(pairs, int(env.size), lower)
+            t.append(time.perf_counter())
+            state, _ = field.evaluate(q)
+            field.step(q, state)
+            t_eval = time.perf_counter() - t[4]
+            t.append(t[4] + max(0.0, t_eval - (t[4] - t[0])))
+            for k, name in enumerate(names):
+                best[name] = min(best[name], t[k + 1] - t[k])
+        for name in names:
+            times[name].append(1e6 * best[name])
+    return {name: float(np.median(v)) for name, v in times.items()}
+
+
+def _brute_force_us(robot: Robot, obstacles: list[Obstacle], qs: np.ndarray, repeats: int
+                    ) -> float:
+    """Median microseconds of the bare C++ calls over every robot-obstacle pair."""
+    model = robot.model
+    data = model.createData()
+    gm = pin.GeometryModel()
+    for obj, shape in zip(robot.collision_model.geometryObjects, robot.distance_shapes,
+                          strict=True):
+        gm.addGeometryObject(pin.GeometryObject(obj.name, obj.parentJoint, obj.parentFrame,
+                                                obj.placement, shape))
+    n_robot = len(robot.distance_shapes)
+    for obs in obstacles:
+        gm.addGeometryObject(pin.GeometryObject(obs.name, 0, 0, obs.placement,
+                                                obs.convex_geometry()))
+    for r in range(n_robot):
+        for o in range(n_robot, n_robot + len(obstacles)):
+            gm.addCollisionPair(pin.CollisionPair(r, o))
+    gd = pin.GeometryData(gm)
+    out = []
+    for q in qs:
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            pin.updateGeometryPlacements(model, data, gm, gd)
+            if obstacles:
+                pin.computeDistances(gm, gd)
+            best = min(best, time.perf_counter() - t0)
+        out.append(1e6 * best)
+    return float(np.median(out))
+
+
+def format_profile(rows: list[dict[str, Any]]) -> str:
+    """A table of :func:`profile_step` rows."""
+    parts = ("kinematics", "joint_poses", "broad_phase", "narrow_phase", "fields_and_update")
+    head = (f"{'robot':<7} {'obstacles':>9} {'median us':>10} {'p95 us':>9} {'C++ floor us':>12}"
+            f" {'ratio':>6} | " + " ".join(f"{p[:12]:>12}" for p in parts))
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        ratio = r["ratio_to_brute_force"]
+        lines.append(
+            f"{r['robot']:<7} {r['obstacles']:>9} {r['median_step_us']:>10.1f} "
+            f"{r['p95_step_us']:>9.1f} {r['brute_force_us']:>12.1f} "
+            f"{'-' if ratio is None else f'{ratio:.2f}':>6} | "
+            + " ".join(f"{r['breakdown'][p]:>12.1f}" for p in parts))
+    return "\n".join(lines)

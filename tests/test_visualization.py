@@ -1,0 +1,369 @@
+"""Tests of apf3d.visualization: static HTML replays (no server) and LiveViewer set-up."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import struct
+import subprocess
+import sysconfig
+import time
+from pathlib import Path
+
+import coal
+import meshcat
+import numpy as np
+import pinocchio as pin
+import pytest
+import umsgpack
+
+from apf3d import visualization as viz
+from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+
+SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
+ROBOTS = SHARE / "example-robot-data" / "robots"
+EVIL = "<script>alert(1)</script>"
+VIEWER_JS = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text()
+# The only absolute URL inside meshcat's bundle is an XML namespace (never fetched).
+ALLOWED_URLS = {"http://www.w3.org/1999/xhtml"}
+
+Q_START = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+Q_END = np.array([1.2, 0.3, 0.4, -1.2, 0.3, 2.0, 0.2])
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def panda():
+    model, col, vis = pin.buildModelsFromUrdf(
+        str(ROBOTS / "panda_description/urdf/panda.urdf"), package_dirs=[str(SHARE)]
+    )
+    fingers = [model.getJointId("panda_finger_joint1"), model.getJointId("panda_finger_joint2")]
+    q_ref = pin.neutral(model)
+    for j in fingers:
+        q_ref[model.joints[j].idx_q] = 0.04
+    model, (col, vis) = pin.buildReducedModel(model, [col, vis], fingers, q_ref)
+    return model, col, vis
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return pin.buildModelsFromUrdf(
+        str(ROBOTS / "ur_description/urdf/ur5_robot.urdf"), package_dirs=[str(SHARE)]
+    )
+
+
+def interpolate(q0: np.ndarray, q1: np.ndarray, n: int) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return (1 - s) * q0 + s * q1
+
+
+def se3(x: float, y: float, z: float) -> pin.SE3:
+    return pin.SE3(np.eye(3), np.array([x, y, z]))
+
+
+def obstacles():
+    return [
+        (EVIL, coal.Sphere(0.08), se3(0.45, 0.25, 0.45), (0.9, 0.2, 0.2, 0.8)),
+        ("table top", coal.Box(0.3, 0.05, 0.3), se3(0.5, -0.3, 0.3), (0.2, 0.3, 0.9)),
+        ("post", coal.Cylinder(0.05, 0.4), se3(-0.3, 0.4, 0.2), (0.8, 0.8, 0.1, 1.0)),
+        ("bar", coal.Capsule(0.04, 0.3), se3(0.2, 0.55, 0.6), (0.6, 0.1, 0.8, 1.0)),
+    ]
+
+
+def commands(html_text: str) -> list[dict]:
+    """Decode the msgpack commands embedded in a replay page."""
+    m = re.search(r'<script id="apf3d-data" type="application/json">(.*?)</script>', html_text)
+    assert m, "embedded data block missing"
+    data = json.loads(m.group(1))
+    return [umsgpack.unpackb(base64.b64decode(c)) for c in data["commands"]]
+
+
+def floats(ext: umsgpack.Ext) -> np.ndarray:
+    assert ext.type == 0x17  # the viewer decodes this ext code into a Float32Array
+    return np.frombuffer(ext.data, dtype="<f4")
+
+
+def animation(cmds: list[dict]) -> dict:
+    (anim,) = [c for c in cmds if c["type"] == "set_animation"]
+    return anim
+
+
+@pytest.fixture(scope="module")
+def panda_replay(panda, tmp_path_factory):
+    model, col, _ = panda
+    q = interpolate(Q_START, Q_END, 12)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, Q_END)
+    goal = data.oMf[model.getFrameId("panda_hand")].translation.copy()
+    cps = [[(goal, np.array([0.45, 0.25, 0.37]), 0.02 * i)] for i in range(len(q))]
+    out = tmp_path_factory.mktemp("replay") / "panda.html"
+    path = viz.record_html_from_model(
+        out, model, col, q, obstacles=obstacles(), end_effector="panda_hand",
+        goal_position=goal, title=f"Panda {EVIL} & co", control_points=cps,
+    )  # fmt: skip
+    return path, path.read_text(encoding="utf-8"), len(q)
+
+
+# --------------------------------------------------------------------------- static replay
+
+
+def test_panda_replay_is_self_contained(panda_replay):
+    path, text, _ = panda_replay
+    assert path.is_file() and path.suffix == ".html"
+    assert VIEWER_JS[:5000] in text and VIEWER_JS[-5000:] in text  # bundle inlined
+    assert not re.search(r"<script[^>]*\ssrc\s*=", text, re.IGNORECASE)
+    assert not re.search(r"<link\b|<iframe\b|@import|\bsrc\s*=\s*[\"']?https?:", text, re.I)
+    assert set(re.findall(r"https?://[^\s\"'<>)]+", text)) <= ALLOWED_URLS
+    assert "viewer.connect(" not in text.split(VIEWER_JS[-200:])[-1]  # no websocket
+
+
+def test_panda_collision_replay_size(panda_replay):
+    path, _, _ = panda_replay
+    assert path.stat().st_size <= 3_000_000
+
+
+def test_user_names_are_escaped(panda_replay):
+    _, text, _ = panda_replay
+    assert EVIL not in text and "alert(1)" not in text.replace(VIEWER_JS, "")
+    assert "<title>Panda &lt;script&gt;alert(1)&lt;/script&gt; &amp; co</title>" in text
+    paths = [c["path"] for c in commands(text) if c["type"] != "set_animation"]
+    obstacle_paths = {p for p in paths if p.startswith("/meshcat/apf3d/obstacles/")}
+    assert obstacle_paths == {
+        "/meshcat/apf3d/obstacles/_script_alert_1___script_",
+        "/meshcat/apf3d/obstacles/table_top",
+        "/meshcat/apf3d/obstacles/post",
+        "/meshcat/apf3d/obstacles/bar",
+    }
+    for p in paths:
+        assert re.fullmatch(r"(/[A-Za-z0-9_-]+)+(/<object>)?", p), p
+
+
+def test_animation_data_present(panda, panda_replay):
+    model, col, _ = panda
+    _, text, n = panda_replay
+    anim = animation(commands(text))
+    assert anim["options"]["play"] is True
+    clips = {a["path"]: a["clip"] for a in anim["animations"]}
+    robot = [p for p in clips if p.startswith("/meshcat/apf3d/robot/")]
+    assert len(robot) == col.ngeoms
+    for p in robot:
+        pos, quat = clips[p]["tracks"]
+        assert (pos["name"], quat["name"]) == (".position", ".quaternion")
+        times = floats(pos["times"])
+        assert len(times) == n and times[0] == 0 and np.all(np.diff(times) > 0)
+        assert floats(pos["values"]).shape == (3 * n,)
+        q = floats(quat["values"]).reshape(n, 4)
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
+    # the hand moves: its track is not constant
+    hand = next(p for p in robot if "hand" in p)
+    assert np.ptp(floats(clips[hand]["tracks"][0]["values"]).reshape(n, 3), axis=0).max() > 0.1
+    assert "/meshcat/apf3d/ee_marker" in clips
+    seg = clips["/meshcat/apf3d/control_points/segment_0/<object>"]
+    names = [t["name"] for t in seg["tracks"]]
+    assert names == [".position", ".quaternion", ".scale", ".material.color", ".visible"]
+    colors = floats(seg["tracks"][3]["values"]).reshape(n, 3)
+    assert colors[0, 0] == 1.0 and colors[0, 1] == 0.0  # clearance 0 -> red
+    assert colors[-1, 1] > 0.8 and colors[-1, 0] < 0.1  # clearance 0.22 -> green
+
+
+def test_scene_has_goal_trail_and_camera(panda_replay):
+    _, text, n = panda_replay
+    cmds = commands(text)
+    objects = {c["path"]: c for c in cmds if c["type"] == "set_object"}
+    assert "/meshcat/apf3d/goal" in objects and "/meshcat/apf3d/trail" in objects
+    trail = objects["/meshcat/apf3d/trail"]["object"]
+    assert trail["object"]["type"] == "Line"
+    (cam,) = [c for c in cmds if c["type"] == "set_property" and c["property"] == "position"]
+    assert cam["path"] == "/Cameras/default/rotated/<object>"
+    data = json.loads(re.search(r'type="application/json">(.*?)</script>', text).group(1))
+    eye, target = np.array(cam["value"]), np.array(data["camera_target"])
+    assert 0.5 < np.linalg.norm(eye - target) < 6.0  # framed on a ~1 m scene, not the default
+
+
+def test_ur5_replay(ur5, tmp_path):
+    model, col, _ = ur5
+    q = interpolate(np.zeros(6), np.array([1.0, -1.2, 1.5, -0.5, 1.0, 0.3]), 8)
+    t = np.linspace(2.0, 5.5, len(q))
+    out = viz.record_html_from_model(
+        tmp_path / "sub" / "ur5.html", model, col, q, obstacles=obstacles()[:2],
+        end_effector="tool0", t=t, title="UR5",
+    )  # fmt: skip
+    text = out.read_text()
+    assert out.stat().st_size < 2_000_000
+    anim = animation(commands(text))
+    times = floats(anim["animations"][0]["clip"]["tracks"][0]["times"])
+    np.testing.assert_allclose(times, t - t[0], atol=1e-6)
+    assert '"duration":3.5' in text
+    assert [p.name for p in out.parent.iterdir()] == ["ur5.html"]  # no temp file left
+
+
+def test_visual_model_and_moving_obstacles(ur5, tmp_path):
+    model, _, vis = ur5
+    q = interpolate(np.zeros(6), np.full(6, 0.5), 5)
+    moving = [[se3(0.5, 0.1 * i, 0.3)] for i in range(len(q))]
+    out = viz.record_html_from_model(
+        tmp_path / "ur5_visual.html", model, vis, q, obstacles=obstacles()[:1],
+        obstacle_placements=moving, trail=False, background=(1, 1, 1), grid=False,
+    )  # fmt: skip
+    clips = {a["path"]: a["clip"] for a in animation(commands(out.read_text()))["animations"]}
+    ys = floats(clips["/meshcat/apf3d/obstacles/_script_alert_1___script_"]["tracks"][0]["values"])
+    np.testing.assert_allclose(ys.reshape(-1, 3)[:, 1], 0.1 * np.arange(len(q)), atol=1e-6)
+    assert "/meshcat/apf3d/ee_marker" not in clips
+
+
+def test_long_path_is_subsampled_and_fast(panda, tmp_path):
+    model, col, _ = panda
+    q = interpolate(Q_START, Q_END, 1000)
+    start = time.perf_counter()
+    out = viz.record_html_from_model(tmp_path / "long.html", model, col, q, obstacles=obstacles())
+    elapsed = time.perf_counter() - start
+    assert elapsed < 2.0
+    clip = animation(commands(out.read_text()))["animations"][0]["clip"]
+    times = floats(clip["tracks"][0]["times"])
+    assert len(times) <= viz.MAX_FRAMES
+    assert times[0] == 0.0 and times[-1] == pytest.approx(999 / viz.DEFAULT_FPS)
+
+
+def test_single_configuration(panda, tmp_path):
+    model, col, _ = panda
+    out = viz.record_html_from_model(tmp_path / "one.html", model, col, Q_START)
+    assert out.is_file()
+
+
+def test_overwrite_is_atomic(panda, tmp_path, monkeypatch):
+    model, col, _ = panda
+    out = tmp_path / "replay.html"
+    out.write_text("old")
+    q = interpolate(Q_START, Q_END, 3)
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(viz.os, "replace", boom)
+    with pytest.raises(OSError):
+        viz.record_html_from_model(out, model, col, q)
+    assert out.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay.html"]
+    monkeypatch.undo()
+    viz.record_html_from_model(out, model, col, q)
+    assert out.read_text().startswith("<!DOCTYPE html>")
+
+
+def test_invalid_inputs(panda, tmp_path):
+    model, col, _ = panda
+    q = interpolate(Q_START, Q_END, 4)
+    out = tmp_path / "x.html"
+    with pytest.raises(DimensionMismatch):
+        viz.record_html_from_model(out, model, col, q[:, :5])
+    with pytest.raises(DimensionMismatch):
+        viz.record_html_from_model(out, model, col, q, t=[0.0, 1.0])
+    with pytest.raises(InvalidParameter):
+        viz.record_html_from_model(out, model, col, q, t=[0.0, 2.0, 1.0, 3.0])
+    with pytest.raises(FrameNotFound):
+        viz.record_html_from_model(out, model, col, q, end_effector="no_such_frame")
+    with pytest.raises(InvalidParameter):
+        bad = [("o", coal.Sphere(0.1), se3(0, 0, 0), (1.0, 0.0))]
+        viz.record_html_from_model(out, model, col, q, obstacles=bad)
+    with pytest.raises(DimensionMismatch):
+        viz.record_html_from_model(out, model, col, q, control_points=[[]])
+    assert not out.exists()
+
+
+def test_recording_never_starts_a_server(panda, tmp_path, monkeypatch):
+    model, col, _ = panda
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a server or subprocess was started")
+
+    monkeypatch.setattr(meshcat.visualizer, "ViewerWindow", forbidden)
+    monkeypatch.setattr(subprocess, "Popen", forbidden)
+    viz.record_html_from_model(tmp_path / "r.html", model, col, interpolate(Q_START, Q_END, 3))
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def test_sanitize_and_unique_names():
+    assert viz.sanitize_name(EVIL) == "_script_alert_1___script_"
+    assert viz.sanitize_name("") == "unnamed"
+    assert viz._unique_names(["a b", "a/b", "a_b"]) == ["a_b", "a_b_2", "a_b_3"]
+
+
+def test_fit_camera_sees_all_points():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.5, -0.5, 0.0], [0.8, 0.5, 1.2], size=(200, 3))
+    target, eye = viz.fit_camera(pts, (1.0, -0.7, 0.6))
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rel = pts - eye
+    depth = rel @ fwd
+    half = np.tan(np.radians(viz.CAMERA_FOV_DEG) / 2)
+    u, v = rel @ right / depth / half, rel @ up / depth / half
+    assert np.all(depth > 0) and np.abs(u).max() <= 1.0 and np.abs(v).max() <= 1.0
+    assert max(np.abs(u).max(), np.abs(v).max()) > 0.8  # and fills the view
+    assert abs(u.max() + u.min()) < 0.1 and abs(v.max() + v.min()) < 0.1  # centred
+
+
+def test_stl_normals_are_recomputed():
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], dtype="<f4")
+    binary = b"x" * 80 + struct.pack("<I", 1) + np.zeros(3, "<f4").tobytes()
+    binary += tri.tobytes() + b"\0\0"
+    ascii_stl = b"solid s\nfacet normal 0 0 0\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+    ascii_stl += b"vertex 0 1 0\nendloop\nendfacet\nendsolid s\n"
+    for data in (binary, ascii_stl):
+        out = viz._stl_with_normals(data)
+        assert len(out) == 84 + 50
+        np.testing.assert_allclose(np.frombuffer(out, "<f4", 3, 84), [0, 0, 1])
+        np.testing.assert_allclose(viz._stl_triangles(out), tri)
+
+
+# --------------------------------------------------------------------------- live viewer
+
+
+def test_live_viewer_construction_starts_nothing(monkeypatch):
+    def forbidden(*args, **kwargs):
+        raise AssertionError("nothing may start at construction")
+
+    monkeypatch.setattr(subprocess, "Popen", forbidden)
+    monkeypatch.setattr(meshcat, "Visualizer", forbidden)
+    v = viz.LiveViewer()
+    assert not v.started and v.url is None and v.host == "127.0.0.1"
+    cmd = v.server_command()
+    assert cmd[-2:] == ["127.0.0.1", ""] and "_serve_main" in cmd[-3]
+    assert viz.LiveViewer(port=7123).server_command()[-1] == "7123"
+    v.close()  # closing a never-started viewer is fine
+    with pytest.raises(InvalidParameter):
+        v.animate(np.zeros((2, 7)))  # show() first
+
+
+def test_live_viewer_refuses_public_hosts():
+    for host in ("0.0.0.0", "192.168.1.10", "example.org", "::"):
+        with pytest.raises(InvalidParameter):
+            viz.LiveViewer(host=host)
+    assert viz.LiveViewer(host="0.0.0.0", allow_remote=True).host == "0.0.0.0"
+    assert viz.LiveViewer(host="::1").host == "::1"
+    assert viz.LiveViewer(host="localhost").host == "localhost"
+    with pytest.raises(InvalidParameter):
+        viz.LiveViewer(port=70000)
+
+
+def test_local_bridge_listens_on_its_host_only(monkeypatch):
+    import tornado.web
+
+    calls = []
+    monkeypatch.setattr(
+        tornado.web.Application,
+        "listen",
+        lambda self, port, address=None, **kw: calls.append((port, address)),
+    )
+    bridge_cls = viz._local_bridge_class()
+    fake = bridge_cls.__new__(bridge_cls)  # no __init__: no socket is bound
+    fake.host = "127.0.0.1"
+    app = bridge_cls.make_app(fake)
+    app.listen(7000)  # what meshcat's bridge calls, without an address
+    assert calls == [(7000, "127.0.0.1")]
