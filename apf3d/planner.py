@@ -441,7 +441,12 @@ def _descend(field: PotentialField, start: np.ndarray, opts: PlannerOptions
             trace.segments.append(("apf", seg_start, len(trace.path) - 1))
             return PlanStatus.STUCK, trace, it
         new_state, new_points = field.evaluate(q_new)
-        if new_state.potential > state.potential and scale > MIN_STEP_SCALE:
+        if new_state.potential > state.potential:
+            if scale <= MIN_STEP_SCALE:
+                # Even a step 64x shorter climbs: q sits at the bottom of a valley, the moment
+                # has vanished at the step resolution (criterion b).
+                trace.segments.append(("apf", seg_start, len(trace.path) - 1))
+                return PlanStatus.STUCK, trace, it
             scale *= 0.5  # backtrack: the step overshot the valley
             continue
         scale = min(1.0, 2.0 * scale)

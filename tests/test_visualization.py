@@ -127,7 +127,7 @@ def test_panda_collision_replay_size(panda_replay):
 
 def test_user_names_are_escaped(panda_replay):
     _, text, _ = panda_replay
-    assert EVIL not in text and "alert(1)" not in text.replace(VIEWER_JS, "")
+    assert EVIL not in text and "<script>alert" not in text
     assert "<title>Panda &lt;script&gt;alert(1)&lt;/script&gt; &amp; co</title>" in text
     paths = [c["path"] for c in commands(text) if c["type"] != "set_animation"]
     obstacle_paths = {p for p in paths if p.startswith("/meshcat/apf3d/obstacles/")}

@@ -1,0 +1,27 @@
+"""Session fixtures: robots are immutable, so one of each serves every test."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from apf3d import Robot
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "scenes"
+
+
+@pytest.fixture(scope="session")
+def panda() -> Robot:
+    return Robot.from_example("panda")
+
+
+@pytest.fixture(scope="session")
+def ur5() -> Robot:
+    return Robot.from_example("ur5")
+
+
+@pytest.fixture(scope="session")
+def planar3() -> Robot:
+    return Robot.from_example("planar3")

@@ -1,0 +1,140 @@
+"""Render a recorded replay in headless Chromium and check the pictures.
+
+Skipped when no Chromium is installed, unless the ``CI`` environment variable is set (then
+a missing browser is a failure). All http(s) traffic goes to an unreachable proxy, so the
+page can only render if it is truly self-contained.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sysconfig
+from pathlib import Path
+
+import coal
+import matplotlib.image as mpimg
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from apf3d import visualization as viz
+
+BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
+WIDTH, HEIGHT = 1024, 768
+DURATION = 60.0
+
+
+@pytest.fixture(scope="module")
+def browser() -> str:
+    exe = next((p for p in map(shutil.which, BROWSERS) if p), None)
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI is set but no Chromium/Chrome executable was found")
+        pytest.skip("Chromium is not installed (apt-get install chromium)")
+    return exe
+
+
+def chromium_args(exe: str, url: str, png: Path, budget_ms: int, profile: Path) -> list[str]:
+    return [
+        exe, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--no-first-run", "--proxy-server=http://127.0.0.1:9", f"--user-data-dir={profile}",
+        f"--screenshot={png}", f"--window-size={WIDTH},{HEIGHT}",
+        f"--virtual-time-budget={budget_ms}", url,
+    ]  # fmt: skip
+
+
+def screenshots(exe: str, tmp: Path, jobs: dict[str, tuple[str, int]]) -> dict[str, np.ndarray]:
+    """Take the screenshots ``name -> (url, virtual time budget)``, two at a time."""
+    images: dict[str, np.ndarray] = {}
+    names = list(jobs)
+    for batch in (names[i : i + 2] for i in range(0, len(names), 2)):
+        procs = {}
+        for name in batch:
+            url, budget = jobs[name]
+            png, profile = tmp / f"{name}.png", tmp / f"profile-{name}"
+            args = chromium_args(exe, url, png, budget, profile)
+            procs[name] = (
+                png,
+                subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE),
+            )
+        for name, (png, proc) in procs.items():
+            _, err = proc.communicate(timeout=180)
+            assert png.is_file(), f"no screenshot {name}: {err.decode(errors='replace')[-2000:]}"
+            images[name] = mpimg.imread(png)[..., :3]
+    return images
+
+
+def foreground_mask(img: np.ndarray, skip_top: int = 30) -> np.ndarray:
+    """Pixels differing from the background (the top rows are left out).
+
+    meshcat's background is a vertical gradient, so every row's background is one colour:
+    the row's most frequent colour (the scene covers well under half of any row).
+    The top rows (title and the "Open Controls" bar) are ignored.
+    """
+    rows = np.round(img * 255).astype(np.int32)
+    packed = rows[..., 0] << 16 | rows[..., 1] << 8 | rows[..., 2]
+    mask = np.zeros(packed.shape, dtype=bool)
+    for r in range(skip_top, len(rows)):
+        values, counts = np.unique(packed[r], return_counts=True)
+        bg = values[np.argmax(counts)]
+        bg_rgb = np.array([bg >> 16 & 255, bg >> 8 & 255, bg & 255])
+        mask[r] = np.abs(rows[r] - bg_rgb).max(axis=1) > 12
+    return mask
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory) -> Path:
+    model, col, _ = pin.buildModelsFromUrdf(
+        str(SHARE / "example-robot-data/robots/panda_description/urdf/panda.urdf"),
+        package_dirs=[str(SHARE)],
+    )
+    fingers = [model.getJointId("panda_finger_joint1"), model.getJointId("panda_finger_joint2")]
+    q_ref = pin.neutral(model)
+    for j in fingers:
+        q_ref[model.joints[j].idx_q] = 0.04
+    model, col = pin.buildReducedModel(model, col, fingers, q_ref)
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    q1 = np.array([1.6, 0.3, 0.4, -1.2, 0.3, 2.0, 0.2])
+    q = q0 + np.linspace(0.0, 1.0, 120)[:, None] * (q1 - q0)
+    # A slow 60 s motion: page loading and a busy machine advance the clock of the
+    # autoplaying page by a few seconds beyond the virtual-time budget.
+    t = np.linspace(0.0, DURATION, len(q))
+    obstacles = [
+        ("ball", coal.Sphere(0.08), pin.SE3(np.eye(3), np.array([0.45, 0.25, 0.45])), (1, 0, 0)),
+    ]
+    out = tmp_path_factory.mktemp("browser") / "replay.html"
+    viz.record_html_from_model(
+        out, model, col, q, obstacles=obstacles, end_effector="panda_hand", t=t
+    )
+    return out
+
+
+def test_replay_renders_and_animates(browser, replay, tmp_path):
+    url = replay.resolve().as_uri()
+    images = screenshots(
+        browser,
+        tmp_path,
+        {
+            "start": (f"{url}#t=0&controls=0", 1000),  # paused at a given time
+            "end": (f"{url}#t={DURATION}&controls=0", 1000),
+            "early": (f"{url}#controls=0", 500),  # autoplay: the virtual time decides
+            "late": (f"{url}#controls=0", 10000),
+        },
+    )
+    for name, img in images.items():
+        assert img.shape[:2] == (HEIGHT, WIDTH)
+        mask = foreground_mask(img)
+        assert mask.mean() > 0.03, f"{name}: only {mask.mean():.1%} of the pixels show the scene"
+        rows, cols = np.nonzero(mask)
+        centre = (rows.mean() / HEIGHT, cols.mean() / WIDTH)
+        assert 0.25 < centre[0] < 0.75 and 0.25 < centre[1] < 0.75, f"{name}: off-centre"
+        height = (np.percentile(rows, 99) - np.percentile(rows, 1)) / HEIGHT
+        assert height > 0.4, f"{name}: the scene spans only {height:.0%} of the height"
+    changed = np.abs(images["start"] - images["end"]).max(axis=2) > 0.05
+    assert changed.mean() > 0.01, "the robot does not move between t=0 and the end"
+    changed = np.abs(images["early"] - images["late"]).max(axis=2) > 0.05
+    assert changed.mean() > 0.01, "autoplay shows the same picture at two virtual times"

@@ -1,0 +1,118 @@
+"""The planner: every shipped scene planned and independently validated, stopping criteria."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import apf3d
+from apf3d import PlannerOptions, PlanStatus, load_scene, plan, validate_path
+from apf3d.exceptions import InvalidParameter
+from apf3d.scene import Goal, Obstacle, Scene
+
+from conftest import SCENES
+
+SCENE_FILES = sorted(SCENES.glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SCENE_FILES, ids=[p.stem for p in SCENE_FILES])
+def test_every_scene_is_solved_and_validated(path):
+    scene = load_scene(path)
+    result = plan(scene)
+    assert result.status is PlanStatus.REACHED, result.status
+    assert result.success
+    np.testing.assert_array_equal(result.path[0], scene.start)
+    if scene.goal.q is not None:
+        np.testing.assert_array_equal(result.path[-1], scene.goal.q)
+    else:
+        ee = scene.robot.end_effector_position(result.path[-1])
+        assert np.linalg.norm(ee - scene.goal.position) <= PlannerOptions().position_tolerance
+    assert result.min_clearance > 0.0
+    # independent re-validation, finer than the planner's own
+    assert validate_path(scene.robot, scene, result.path, resolution=0.005).valid
+    assert len(result.clearance) == len(result.potential) == len(result.path)
+    assert np.all(np.abs(np.diff(result.path, axis=0)) <= 0.02 + 1e-12)
+
+
+def test_paper_scenes_keep_clearance():
+    for name in ("paper_fig6", "paper_fig7a", "paper_fig7b", "paper_fig8"):
+        result = plan(load_scene(SCENES / f"{name}.toml"))
+        assert result.success and result.min_clearance > 0.02, name
+
+
+def test_joint_limits_never_exceeded(panda):
+    scene = load_scene(SCENES / "panda_gap.toml")
+    result = plan(scene)
+    assert np.all(result.path >= panda.lower) and np.all(result.path <= panda.upper)
+
+
+def test_iteration_cap_is_a_status():
+    scene = load_scene(SCENES / "ur5_window.toml")
+    result = plan(scene, {"max_iterations": 3})
+    assert result.status is PlanStatus.MAX_ITERATIONS
+    assert not result.success
+    assert result.iterations == 3
+    np.testing.assert_array_equal(result.path[0], scene.start)
+
+
+def test_vanishing_moment_is_stuck(planar3):
+    """Stretched towards a goal beyond its reach, the arm feels M = J^T F = 0: criterion b."""
+    ball = (Obstacle(name="ball", type="sphere", position=np.array([0.0, 1.5, 0.0]),
+                     radius=0.1),)
+    scene = Scene(name="trap", robot=planar3, start=np.zeros(3),
+                  goal=Goal(position=np.array([3.0, 0.0, 0.0])), obstacles=ball)
+    result = plan(scene)
+    assert result.status is PlanStatus.STUCK
+    assert not result.success
+    assert result.goal_distance[-1] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_same_input_same_path():
+    scene = load_scene(SCENES / "panda_shelf.toml")
+    a, b = plan(scene), plan(scene)
+    np.testing.assert_array_equal(a.path, b.path)
+
+
+def test_paper_control_points_can_be_selected():
+    scene = load_scene(SCENES / "paper_fig7b.toml")
+    result = plan(scene, {"control_points": "paper"})
+    assert result.status is PlanStatus.REACHED
+
+
+def test_options_errors():
+    with pytest.raises(InvalidParameter, match="unknown planner option 'step_gian'"):
+        PlannerOptions.from_mapping({"step_gian": 1.0})
+    with pytest.raises(InvalidParameter, match="max_step must be positive"):
+        PlannerOptions(max_step=0.0)
+    with pytest.raises(InvalidParameter, match="control_points must be one of"):
+        PlannerOptions(control_points="all")
+    with pytest.raises(InvalidParameter, match="repulsive_gain must be finite"):
+        PlannerOptions(repulsive_gain=float("nan"))
+    with pytest.raises(InvalidParameter, match="max_iterations must be an integer"):
+        PlannerOptions(max_iterations=2.5)
+
+
+def test_scene_planner_table_is_used():
+    scene = load_scene(SCENES / "paper_fig6.toml")
+    assert scene.planner["repulsive_gain"] == pytest.approx(2e-4)
+    bad = dataclasses.replace(scene, planner={"no_such_option": 1})
+    with pytest.raises(InvalidParameter, match="no_such_option"):
+        plan(bad)
+
+
+def test_result_json_keys():
+    scene = load_scene(SCENES / "paper_fig8.toml")
+    data = plan(scene).to_dict()
+    for key in ("scene", "robot", "joint_names", "status", "success", "iterations",
+                "planning_time_s", "min_clearance_m", "path"):
+        assert key in data
+    assert data["robot"] == "planar3" and data["status"] == "REACHED"
+
+
+def test_bad_start_raises(panda):
+    scene = load_scene(SCENES / "panda_table.toml")
+    bad = dataclasses.replace(scene, start=np.full(7, 10.0))
+    with pytest.raises(apf3d.InvalidParameter, match="outside its limits"):
+        plan(bad)
