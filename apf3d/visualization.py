@@ -29,21 +29,25 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import coal
-import meshcat
-import meshcat.geometry as mg
 import numpy as np
 import pinocchio as pin
 import umsgpack
 from numpy.typing import ArrayLike
-from pinocchio.visualize import MeshcatVisualizer
 
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+
+with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.ioloop
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import meshcat
+    import meshcat.geometry as mg
+    from pinocchio.visualize import MeshcatVisualizer
 
 __all__ = ["LiveViewer", "Obstacle", "record_html_from_model"]
 

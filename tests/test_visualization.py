@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import coal
-import meshcat
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -24,7 +23,7 @@ from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
 ROBOTS = SHARE / "example-robot-data" / "robots"
 EVIL = "<script>alert(1)</script>"
-VIEWER_JS = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text()
+VIEWER_JS = (Path(viz.meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text()
 # The only absolute URL inside meshcat's bundle is an XML namespace (never fetched).
 ALLOWED_URLS = {"http://www.w3.org/1999/xhtml"}
 
@@ -36,7 +35,7 @@ Q_END = np.array([1.2, 0.3, 0.4, -1.2, 0.3, 2.0, 0.2])
 
 
 @pytest.fixture(scope="module")
-def panda():
+def panda_models():
     model, col, vis = pin.buildModelsFromUrdf(
         str(ROBOTS / "panda_description/urdf/panda.urdf"), package_dirs=[str(SHARE)]
     )
@@ -49,7 +48,7 @@ def panda():
 
 
 @pytest.fixture(scope="module")
-def ur5():
+def ur5_models():
     return pin.buildModelsFromUrdf(
         str(ROBOTS / "ur_description/urdf/ur5_robot.urdf"), package_dirs=[str(SHARE)]
     )
@@ -92,8 +91,8 @@ def animation(cmds: list[dict]) -> dict:
 
 
 @pytest.fixture(scope="module")
-def panda_replay(panda, tmp_path_factory):
-    model, col, _ = panda
+def panda_replay(panda_models, tmp_path_factory):
+    model, col, _ = panda_models
     q = interpolate(Q_START, Q_END, 12)
     data = model.createData()
     pin.framesForwardKinematics(model, data, Q_END)
@@ -141,8 +140,8 @@ def test_user_names_are_escaped(panda_replay):
         assert re.fullmatch(r"(/[A-Za-z0-9_-]+)+(/<object>)?", p), p
 
 
-def test_animation_data_present(panda, panda_replay):
-    model, col, _ = panda
+def test_animation_data_present(panda_models, panda_replay):
+    model, col, _ = panda_models
     _, text, n = panda_replay
     anim = animation(commands(text))
     assert anim["options"]["play"] is True
@@ -183,8 +182,8 @@ def test_scene_has_goal_trail_and_camera(panda_replay):
     assert 0.5 < np.linalg.norm(eye - target) < 6.0  # framed on a ~1 m scene, not the default
 
 
-def test_ur5_replay(ur5, tmp_path):
-    model, col, _ = ur5
+def test_ur5_replay(ur5_models, tmp_path):
+    model, col, _ = ur5_models
     q = interpolate(np.zeros(6), np.array([1.0, -1.2, 1.5, -0.5, 1.0, 0.3]), 8)
     t = np.linspace(2.0, 5.5, len(q))
     out = viz.record_html_from_model(
@@ -200,8 +199,8 @@ def test_ur5_replay(ur5, tmp_path):
     assert [p.name for p in out.parent.iterdir()] == ["ur5.html"]  # no temp file left
 
 
-def test_visual_model_and_moving_obstacles(ur5, tmp_path):
-    model, _, vis = ur5
+def test_visual_model_and_moving_obstacles(ur5_models, tmp_path):
+    model, _, vis = ur5_models
     q = interpolate(np.zeros(6), np.full(6, 0.5), 5)
     moving = [[se3(0.5, 0.1 * i, 0.3)] for i in range(len(q))]
     out = viz.record_html_from_model(
@@ -214,8 +213,8 @@ def test_visual_model_and_moving_obstacles(ur5, tmp_path):
     assert "/meshcat/apf3d/ee_marker" not in clips
 
 
-def test_long_path_is_subsampled_and_fast(panda, tmp_path):
-    model, col, _ = panda
+def test_long_path_is_subsampled_and_fast(panda_models, tmp_path):
+    model, col, _ = panda_models
     q = interpolate(Q_START, Q_END, 1000)
     start = time.perf_counter()
     out = viz.record_html_from_model(tmp_path / "long.html", model, col, q, obstacles=obstacles())
@@ -227,14 +226,14 @@ def test_long_path_is_subsampled_and_fast(panda, tmp_path):
     assert times[0] == 0.0 and times[-1] == pytest.approx(999 / viz.DEFAULT_FPS)
 
 
-def test_single_configuration(panda, tmp_path):
-    model, col, _ = panda
+def test_single_configuration(panda_models, tmp_path):
+    model, col, _ = panda_models
     out = viz.record_html_from_model(tmp_path / "one.html", model, col, Q_START)
     assert out.is_file()
 
 
-def test_overwrite_is_atomic(panda, tmp_path, monkeypatch):
-    model, col, _ = panda
+def test_overwrite_is_atomic(panda_models, tmp_path, monkeypatch):
+    model, col, _ = panda_models
     out = tmp_path / "replay.html"
     out.write_text("old")
     q = interpolate(Q_START, Q_END, 3)
@@ -252,8 +251,8 @@ def test_overwrite_is_atomic(panda, tmp_path, monkeypatch):
     assert out.read_text().startswith("<!DOCTYPE html>")
 
 
-def test_invalid_inputs(panda, tmp_path):
-    model, col, _ = panda
+def test_invalid_inputs(panda_models, tmp_path):
+    model, col, _ = panda_models
     q = interpolate(Q_START, Q_END, 4)
     out = tmp_path / "x.html"
     with pytest.raises(DimensionMismatch):
@@ -272,13 +271,13 @@ def test_invalid_inputs(panda, tmp_path):
     assert not out.exists()
 
 
-def test_recording_never_starts_a_server(panda, tmp_path, monkeypatch):
-    model, col, _ = panda
+def test_recording_never_starts_a_server(panda_models, tmp_path, monkeypatch):
+    model, col, _ = panda_models
 
     def forbidden(*args, **kwargs):
         raise AssertionError("a server or subprocess was started")
 
-    monkeypatch.setattr(meshcat.visualizer, "ViewerWindow", forbidden)
+    monkeypatch.setattr(viz.meshcat.visualizer, "ViewerWindow", forbidden)
     monkeypatch.setattr(subprocess, "Popen", forbidden)
     viz.record_html_from_model(tmp_path / "r.html", model, col, interpolate(Q_START, Q_END, 3))
 
@@ -330,7 +329,7 @@ def test_live_viewer_construction_starts_nothing(monkeypatch):
         raise AssertionError("nothing may start at construction")
 
     monkeypatch.setattr(subprocess, "Popen", forbidden)
-    monkeypatch.setattr(meshcat, "Visualizer", forbidden)
+    monkeypatch.setattr(viz.meshcat, "Visualizer", forbidden)
     v = viz.LiveViewer()
     assert not v.started and v.url is None and v.host == "127.0.0.1"
     cmd = v.server_command()
