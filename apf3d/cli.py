@@ -37,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the result as JSON")
     p.add_argument("--html", help="write a self-contained HTML replay")
     p.add_argument("--plot", help="write a PNG figure of the run (needs matplotlib)")
+    p.add_argument("--visual", action="store_true", help="replay with the visual meshes")
+    p.add_argument("--control-points", action="store_true",
+                   help="draw the nearest-point segments in the replay")
     p.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
                    help="override a planner option (repeatable), e.g. --set max_iterations=500")
 
@@ -60,6 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("source", help="archive (.tar.bz2/.tar.gz/.tar) or directory")
     m.add_argument("out_dir")
 
+    sh = sub.add_parser("show", help="render a scene (start and goal poses) without planning")
+    sh.add_argument("scene")
+    sh.add_argument("--html", required=True, help="HTML file to write")
+    sh.add_argument("--visual", action="store_true", help="visual meshes instead of collision")
+
     fg = sub.add_parser("figure", help="draw a planar scene run like the paper's Fig. 6-8")
     fg.add_argument("scene")
     fg.add_argument("--out", required=True, help="PNG file")
@@ -78,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().print_help()
         return EXIT_INVALID
     handlers = {"plan": _plan, "bench": _bench, "profile": _profile,
-                "import-mbm": _import_mbm, "figure": _figure}
+                "import-mbm": _import_mbm, "figure": _figure, "show": _show}
     try:
         return int(handlers[args.command](args))
     except Apf3dError as exc:
@@ -143,7 +151,8 @@ def _plan(args: argparse.Namespace) -> int:
     if args.html:
         from apf3d.visualization import record_html
 
-        record_html(result, scene, args.html)
+        record_html(result, scene, args.html, visual=args.visual,
+                    control_points=args.control_points)
     if args.plot:
         from apf3d.plots import plot_result
 
@@ -215,6 +224,19 @@ def _import_mbm(args: argparse.Namespace) -> int:
 
     for path in convert_mbm(args.source, args.out_dir):
         print(path)
+    return EXIT_OK
+
+
+def _show(args: argparse.Namespace) -> int:
+    from apf3d.scene import load_scene
+    from apf3d.validate import check_endpoints
+    from apf3d.visualization import show_scene
+
+    _check_writable(args.html)
+    scene = load_scene(args.scene)
+    check_endpoints(scene)
+    show_scene(scene, args.html, visual=args.visual)
+    print(args.html)
     return EXIT_OK
 
 

@@ -36,8 +36,9 @@ import numpy as np
 
 from apf3d import fields
 from apf3d.distance import CONTROL_POINT_MODES, Contacts, DistanceModel
+from apf3d.escape import ESCAPE_STRATEGIES, EscapeContext, MinimumDetector, make_strategies
 from apf3d.exceptions import InvalidParameter
-from apf3d.result import PlanResult, PlanStatus, Validation
+from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
 from apf3d.robot import ControlPoint, Robot
 from apf3d.scene import Goal, Scene
 
@@ -78,6 +79,11 @@ class PlannerOptions:
             come closer; taken when collision-free.
         orientation_point_offset: distance (m) of the two hand-frame attraction points from the
             end effector.
+        escapes: local-minimum escape strategies, tried in this order, cyclically (see
+            :mod:`apf3d.escape`); empty for the paper's plain APF.
+        max_escapes: most escapes of one run.
+        progress_window: iterations without 2 % progress in goal distance that count as a
+            local minimum (also the oscillation window).
         validate: validate the path on the exact geometry (``success`` requires it).
         seed: seed of every random choice (escapes).
     """
@@ -102,6 +108,9 @@ class PlannerOptions:
     goal_repulsion_distance: float = 0.2
     goal_connect: bool = True
     orientation_point_offset: float = 0.1
+    escapes: tuple[str, ...] = ESCAPE_STRATEGIES
+    max_escapes: int = 12
+    progress_window: int = 60
     validate: bool = True
     seed: int = 0
 
@@ -126,11 +135,19 @@ class PlannerOptions:
                      "orientation_tolerance", "orientation_point_offset"):
             if getattr(self, name) <= 0:
                 raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)!r}")
+        self._check_escapes()
         for name in ("repulsive_gain", "self_repulsive_gain", "self_influence_distance",
                      "stall_step", "joint_limit_margin", "joint_limit_gain",
                      "goal_repulsion_scaling", "goal_repulsion_distance"):
             if getattr(self, name) < 0:
                 raise InvalidParameter(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    def _check_escapes(self) -> None:
+        if isinstance(self.escapes, str) or not all(isinstance(e, str) for e in self.escapes):
+            raise InvalidParameter(f"escapes must be a list of names, got {self.escapes!r}")
+        make_strategies(self.escapes)
+        if self.max_escapes < 0 or self.progress_window < 1:
+            raise InvalidParameter("max_escapes must be >= 0 and progress_window >= 1")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], base: PlannerOptions | None = None
@@ -141,7 +158,10 @@ class PlannerOptions:
             if key not in valid:
                 raise InvalidParameter(
                     f"unknown planner option {key!r}; valid options: {', '.join(sorted(valid))}")
-        return dataclasses.replace(base or cls(), **dict(values))
+        values = dict(values)
+        if isinstance(values.get("escapes"), list):
+            values["escapes"] = tuple(values["escapes"])
+        return dataclasses.replace(base or cls(), **values)
 
 
 @dataclass(frozen=True)
@@ -186,6 +206,12 @@ class PotentialField:
         self._att_offset = np.array([p.offset for p in points])
         self._att_goal = self._goal_positions(goal)
         self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
+        self._ee_data = robot.model.createData()
+        #: A temporary end-effector attractor (escape strategy), with its gain.
+        self.virtual_target: np.ndarray | None = None
+        self.virtual_gain = options.attractive_gain
+        #: Temporary joint-space repulsors (q*, radius rad, gain) (escape strategy).
+        self.virtual_obstacles: list[tuple[np.ndarray, float, float]] = []
 
     # ------------------------------------------------------------------ set-up
     def _orientation_points(self) -> list[ControlPoint]:
@@ -222,6 +248,47 @@ class PotentialField:
         return np.einsum("nij,nj->ni", rot[j], self._att_offset) + trans[j]
 
     # ------------------------------------------------------------------ evaluation
+    def end_effector(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World position (m) and z axis of the end effector at ``q``."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.robot.model, self._ee_data, q)
+        pose = self._ee_data.oMf[self.robot.end_effector_id]
+        return np.array(pose.translation), np.array(pose.rotation[:, 2])
+
+    def virtual_reached(self, q: np.ndarray, tolerance: float = 0.02) -> bool:
+        """The end effector is within ``tolerance`` (m) of the virtual target."""
+        if self.virtual_target is None:
+            return False
+        return bool(np.linalg.norm(self.end_effector(q)[0] - self.virtual_target) <= tolerance)
+
+    def _attraction(self, points: np.ndarray) -> tuple[np.ndarray, float]:
+        opts = self.options
+        if self.virtual_target is None:
+            return fields.attractive(points - self._att_goal, opts.attractive_gain,
+                                     opts.conic_distance)
+        # Escape: only the end effector is attracted, to the virtual target.
+        force = np.zeros_like(points)
+        k = self._ee_index
+        f_ee, u = fields.attractive(points[k:k + 1] - self.virtual_target, self.virtual_gain,
+                                    opts.conic_distance)
+        force[k] = f_ee[0]
+        return force, u
+
+    def _virtual_obstacle_force(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        force = np.zeros_like(q)
+        total = 0.0
+        for center, radius, gain in self.virtual_obstacles:
+            diff = q - center
+            dist = float(np.linalg.norm(diff))
+            if dist >= radius:
+                continue
+            d = max(dist, 1e-3)
+            mag, u = fields.repulsive(np.array([d]), gain, radius)
+            force += mag[0] * diff / d
+            total += u
+        return force, total
+
     def goal_distance(self, q: np.ndarray, points: np.ndarray) -> float:
         """Joint goals: |q - q_goal|_inf (rad); position goals: end-effector distance (m)."""
         if self.goal.q is not None:
@@ -247,8 +314,7 @@ class PotentialField:
         dm.update(q)
         rot, trans = dm.joint_poses()
         points = self._points(rot, trans)
-        f_att, u_att = fields.attractive(points - self._att_goal, opts.attractive_gain,
-                                         opts.conic_distance)
+        f_att, u_att = self._attraction(points)
         contacts = dm.contacts(rot, trans)
         goal_distance = self.goal_distance(q, points)
         jac = np.asarray(dm.data.J)
@@ -262,6 +328,9 @@ class PotentialField:
             u_rep = 0.0
         f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
                                           opts.joint_limit_gain)
+        if self.virtual_obstacles:
+            f_virt, u_virt = self._virtual_obstacle_force(q)
+            f_lim, u_lim = f_lim + f_virt, u_lim + u_virt
         state = FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
                            goal_distance, contacts)
         return state, points
@@ -347,6 +416,11 @@ class _Trace:
     goal_distance: list[float]
     segments: list[tuple[str, int, int]]
 
+    def truncate(self, row: int) -> None:
+        """Keep rows 0..row."""
+        for items in (self.path, self.clearance, self.potential, self.goal_distance):
+            del items[row + 1:]
+
     def add(self, q: np.ndarray, state: FieldState) -> None:
         self.path.append(q)
         self.clearance.append(state.clearance)
@@ -385,7 +459,9 @@ def plan(
     check_endpoints(scene)
     t0 = time.perf_counter()
     field = PotentialField(robot, scene.obstacles, scene.goal, opts)
-    status, trace, iterations = _descend(field, start, opts)
+    descent = _Descent(field, start, opts)
+    status = descent.run()
+    trace, iterations = descent.trace, descent.iterations
     planning_time = time.perf_counter() - t0
     path = np.array(trace.path)
     if opts.validate:
@@ -399,6 +475,7 @@ def plan(
         goal_distance=np.array(trace.goal_distance), iterations=iterations,
         planning_time_s=planning_time, validation=validation, scene=scene.name,
         robot=robot.name, joint_names=robot.joint_names, segments=tuple(trace.segments),
+        events=tuple(descent.events),
         t=np.arange(len(path), dtype=float),
     )
 
@@ -415,49 +492,151 @@ def _resolve_options(scene: Scene, options: PlannerOptions | Mapping[str, Any] |
     return PlannerOptions.from_mapping(options, base)
 
 
-def _descend(field: PotentialField, start: np.ndarray, opts: PlannerOptions
-             ) -> tuple[PlanStatus, _Trace, int]:
-    """Gradient descent from ``start`` until a stopping criterion of Table I."""
-    trace = _Trace([], [], [], [], [])
-    q = start.copy()
-    state, points = field.evaluate(q)
-    trace.add(q, state)
-    seg_start = 0
-    last_try = np.inf
-    scale = 1.0
-    for it in range(1, opts.max_iterations + 1):
-        if field.reached(q, state, points):
-            _finish_at_goal(field, trace)
-            trace.segments.append(("apf", seg_start, len(trace.path) - 1))
-            return PlanStatus.REACHED, trace, it - 1
-        if _should_connect(field, state, last_try):
-            last_try = state.goal_distance
-            first = len(trace.path) - 1
-            if _connect(field, q, trace):
-                trace.segments[:0] = [("apf", seg_start, first)]
-                return PlanStatus.REACHED, trace, it - 1
-        q_new = field.step(q, state, scale)
-        if np.max(np.abs(q_new - q)) < opts.stall_step:
-            trace.segments.append(("apf", seg_start, len(trace.path) - 1))
-            return PlanStatus.STUCK, trace, it
-        new_state, new_points = field.evaluate(q_new)
-        if new_state.potential > state.potential:
+class _Descent:
+    """The planning loop: descent, goal connection, local-minimum detection and escapes."""
+
+    def __init__(self, field: PotentialField, start: np.ndarray, opts: PlannerOptions) -> None:
+        self.field, self.opts = field, opts
+        self.trace = _Trace([], [], [], [], [])
+        self.rng = np.random.default_rng(opts.seed)
+        self.strategies = make_strategies(opts.escapes)
+        self.detector = MinimumDetector(opts.progress_window)
+        self.events: list[EscapeEvent] = []
+        self.minima: list[tuple[float, int]] = []  # (goal distance, row) of visited minima
+        self.iterations = 0
+        self.q = start.copy()
+        self.state, self.points = field.evaluate(self.q)
+        self.trace.add(self.q, self.state)
+        self.seg_start = 0
+        self.last_try = np.inf
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> PlanStatus:
+        field, opts = self.field, self.opts
+        scale = 1.0
+        while self.iterations < opts.max_iterations:
+            if field.reached(self.q, self.state, self.points):
+                self._close("apf")
+                _finish_at_goal(field, self.trace)
+                return PlanStatus.REACHED
+            if self._try_connect():
+                return PlanStatus.REACHED
+            self.iterations += 1
+            stuck, scale = self._advance(scale)
+            if stuck is not None:
+                if not self._escape(stuck):
+                    self._close("apf")
+                    return PlanStatus.STUCK
+                scale = 1.0
+        reached = field.reached(self.q, self.state, self.points)
+        self._close("apf")
+        if reached:
+            _finish_at_goal(field, self.trace)
+        return PlanStatus.REACHED if reached else PlanStatus.MAX_ITERATIONS
+
+    def _advance(self, scale: float) -> tuple[str | None, float]:
+        """One iteration of eq. 22 with backtracking; returns (detection or None, new scale)."""
+        q_new = self.field.step(self.q, self.state, scale)
+        if np.max(np.abs(q_new - self.q)) < self.opts.stall_step:
+            return "moment", scale
+        new_state, new_points = self.field.evaluate(q_new)
+        if new_state.potential > self.state.potential:
             if scale <= MIN_STEP_SCALE:
                 # Even a step 64x shorter climbs: q sits at the bottom of a valley, the moment
                 # has vanished at the step resolution (criterion b).
-                trace.segments.append(("apf", seg_start, len(trace.path) - 1))
-                return PlanStatus.STUCK, trace, it
-            scale *= 0.5  # backtrack: the step overshot the valley
-            continue
-        scale = min(1.0, 2.0 * scale)
-        q, state, points = q_new, new_state, new_points
-        trace.add(q, state)
-    reached = field.reached(q, state, points)
-    if reached:
-        _finish_at_goal(field, trace)
-    trace.segments.append(("apf", seg_start, len(trace.path) - 1))
-    status = PlanStatus.REACHED if reached else PlanStatus.MAX_ITERATIONS
-    return status, trace, opts.max_iterations
+                return "moment", scale
+            return None, 0.5 * scale  # backtrack: the step overshot the valley
+        self.q, self.state, self.points = q_new, new_state, new_points
+        self.trace.add(self.q, self.state)
+        kind = self.detector.update(self.q, self.state.goal_distance) if self.strategies else None
+        return kind, min(1.0, 2.0 * scale)
+
+    def _close(self, name: str) -> None:
+        """End the current segment (merged with the previous one of the same strategy)."""
+        last = len(self.trace.path) - 1
+        segs = self.trace.segments
+        if segs and segs[-1][0] == name and segs[-1][2] == self.seg_start:
+            segs[-1] = (name, segs[-1][1], last)
+        elif last > self.seg_start or not segs:
+            segs.append((name, self.seg_start, last))
+        self.seg_start = last
+
+    def _try_connect(self) -> bool:
+        if not _should_connect(self.field, self.state, self.last_try):
+            return False
+        self.last_try = self.state.goal_distance
+        self._close("apf")
+        if _connect(self.field, self.q, self.trace):
+            return True
+        return False
+
+    # ------------------------------------------------------------------ escapes
+    def _escape(self, kind: str) -> bool:
+        """Run the next escape strategy; False when none is left (the run is STUCK)."""
+        opts = self.opts
+        if not self.strategies or len(self.events) >= opts.max_escapes:
+            return False
+        self._backtrack_if_worse()
+        strategy = self.strategies[len(self.events) % len(self.strategies)]
+        self._close("apf")
+        first = len(self.trace.path) - 1
+        ctx = EscapeContext(self.field, self.q.copy(), self.rng, self._sub_descent,
+                            min(opts.max_step, 0.01))
+        rows = strategy.run(ctx)
+        budget = opts.max_iterations - self.iterations
+        rows = rows[: max(budget, 0)]
+        self.iterations += len(rows)
+        for q in rows:
+            state, _ = self.field.evaluate(q)
+            self.trace.add(q, state)
+        self.events.append(EscapeEvent(self.iterations, kind, ctx.q, self.state.goal_distance,
+                                       strategy.name, bool(rows)))
+        if rows:
+            self.q = self.trace.path[-1]
+            self.state, self.points = self.field.evaluate(self.q)
+            self.trace.segments.append((f"escape:{strategy.name}", first,
+                                        len(self.trace.path) - 1))
+            self.seg_start = len(self.trace.path) - 1
+        self.detector.reset()
+        self.last_try = np.inf
+        return True
+
+    def _backtrack_if_worse(self) -> None:
+        """Barraquand-Latombe backtracking: return to the best minimum if this one is worse."""
+        here = (self.state.goal_distance, len(self.trace.path) - 1)
+        best = min(self.minima) if self.minima else None
+        self.minima.append(here)
+        if best is None or here[0] <= best[0] or self.events[-1].strategy != "random_walk":
+            return
+        row = best[1]
+        self.trace.truncate(row)
+        self.trace.segments = [(n, a, min(b, row)) for n, a, b in self.trace.segments if a < row]
+        self.seg_start = row
+        self.q = self.trace.path[-1]
+        self.state, self.points = self.field.evaluate(self.q)
+
+    def _sub_descent(self, q: np.ndarray, iterations: int) -> list[np.ndarray]:
+        """Plain descent (no escapes) from ``q``: the rows it visits."""
+        field = self.field
+        rows: list[np.ndarray] = []
+        state, _ = field.evaluate(q)
+        scale = 1.0
+        for _ in range(iterations):
+            q_new = field.step(q, state, scale)
+            if np.max(np.abs(q_new - q)) < self.opts.stall_step:
+                break
+            new_state, _ = field.evaluate(q_new)
+            if new_state.potential > state.potential:
+                if scale <= MIN_STEP_SCALE:
+                    break
+                scale *= 0.5
+                continue
+            scale = min(1.0, 2.0 * scale)
+            q, state = q_new, new_state
+            rows.append(q)
+            if field.virtual_target is not None and field.virtual_reached(q):
+                break
+        return rows
 
 
 def _should_connect(field: PotentialField, state: FieldState, last_try: float) -> bool:

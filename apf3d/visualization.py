@@ -24,6 +24,7 @@ import json
 import math
 import os
 import re
+import select
 import struct
 import subprocess
 import sys
@@ -49,7 +50,7 @@ with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.
     import meshcat.geometry as mg
     from pinocchio.visualize import MeshcatVisualizer
 
-__all__ = ["LiveViewer", "Obstacle", "record_html_from_model"]
+__all__ = ["LiveViewer", "Obstacle", "fit_camera", "record_html_from_model", "sanitize_name"]
 
 Obstacle = tuple[str, coal.CollisionGeometry, pin.SE3, Sequence[float]]
 """``(name, geometry, placement, rgba)``; ``rgba`` may also be an RGB triple."""
@@ -208,6 +209,7 @@ class _Motion:
     poses: np.ndarray  # (K, G, 7) xyz + quaternion (x, y, z, w) per robot geometry
     ee: np.ndarray | None  # (N, 3) end-effector positions over the whole path
     scales: np.ndarray  # (G, 3) mesh scales
+    n_steps: int = 0  # N, the number of path steps
     obstacle_poses: np.ndarray | None = None  # (K, O, 7)
     extra_points: list[np.ndarray] = field(default_factory=list)
 
@@ -272,19 +274,20 @@ def _sample_motion(
             pin.updateGeometryPlacements(model, data, geometry_model, gdata)
             poses[keep[i]] = [pin.SE3ToXYZQUAT(m) for m in gdata.oMg]
     scales = np.array([g.meshScale for g in geometry_model.geometryObjects]).reshape(-1, 3)
-    return _Motion(times[frames], frames, poses, ee, scales)
+    return _Motion(times[frames], frames, poses, ee, scales, n_steps=len(q))
 
 
 def _obstacle_poses(
     obstacles: Sequence[Obstacle],
     placements: Sequence[Sequence[pin.SE3]] | None,
     frames: np.ndarray,
+    n_steps: int,
 ) -> np.ndarray | None:
     if placements is None or not obstacles:
         return None
     if any(len(step) != len(obstacles) for step in placements):
         raise DimensionMismatch("each step of obstacle_placements needs one SE3 per obstacle")
-    if max(frames) >= len(placements):
+    if len(placements) != n_steps:
         raise DimensionMismatch("obstacle_placements must have one entry per path step")
     return np.array([[pin.SE3ToXYZQUAT(m) for m in placements[i]] for i in frames])
 
@@ -452,7 +455,7 @@ def _set_camera(vis: meshcat.Visualizer, target: np.ndarray, eye: np.ndarray) ->
 # --------------------------------------------------------------------------- animation
 
 
-def _track(name: str, jstype: str, times: np.ndarray, values: ArrayLike) -> dict[str, Any]:
+def _track(name: str, jstype: str, times: np.ndarray, values: Any) -> dict[str, Any]:
     """A three.js keyframe track in JSON form with Float32 ``times``/``values``."""
     if jstype == "bool":
         return {"name": "." + name, "type": jstype, "times": _f32(times), "values": list(values)}
@@ -575,7 +578,7 @@ def _build_scene(
         ee = motion.ee[motion.frames]
         clips.append(_clip(f"{ROOT}/ee_marker", [_track("position", "vector3", motion.times, ee)]))
     if opt.control_points is not None:
-        if len(opt.control_points) <= int(motion.frames[-1]):
+        if len(opt.control_points) != motion.n_steps:
             raise DimensionMismatch("control_points must have one entry per path step")
         clips += _control_point_clips(
             vis, opt.control_points, motion, opt.clearance_range, 0.15 * opt.marker_radius
@@ -584,7 +587,9 @@ def _build_scene(
     return _framing_points(geometry_model, motion, opt)
 
 
-def _framing_points(geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions):
+def _framing_points(
+    geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions
+) -> np.ndarray:
     """World points the camera must see: robot over the path, obstacles, goal, trail."""
     pts = [
         _world_corners(
@@ -601,8 +606,8 @@ def _framing_points(geometry_model: pin.GeometryModel, motion: _Motion, opt: _Sc
     if motion.ee is not None:
         pts.append(motion.ee)
     pts += motion.extra_points
-    pts = np.concatenate([p.reshape(-1, 3) for p in pts if p.size])
-    return pts if len(pts) else np.zeros((1, 3))
+    kept = [p.reshape(-1, 3) for p in pts if p.size]
+    return np.concatenate(kept) if kept else np.zeros((1, 3))
 
 
 def _viewer_js() -> str:
@@ -714,9 +719,17 @@ def _prepare_motion(
 ) -> _Motion:
     q = _check_path(model, q_path)
     times = _check_times(t, len(q))
+    if opt.goal_position is not None:
+        goal = np.asarray(opt.goal_position, dtype=float)
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise DimensionMismatch(f"goal_position must be 3 finite numbers, got {goal!r}")
+    if int(max_frames) < 2:
+        raise InvalidParameter(f"max_frames must be at least 2, got {max_frames}")
     ee_frame = _ee_frame_id(model, end_effector) if (opt.trail or end_effector) else None
     motion = _sample_motion(model, geometry_model, q, times, ee_frame, max_frames)
-    motion.obstacle_poses = _obstacle_poses(opt.obstacles, opt.obstacle_placements, motion.frames)
+    motion.obstacle_poses = _obstacle_poses(
+        opt.obstacles, opt.obstacle_placements, motion.frames, motion.n_steps
+    )
     return motion
 
 
@@ -794,10 +807,11 @@ def record_html_from_model(
 
 
 def _is_loopback(host: str) -> bool:
+    """``localhost`` or an IPv4 loopback address (meshcat's server cannot bind IPv6)."""
     if host == "localhost":
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
+        return ipaddress.IPv4Address(host).is_loopback
     except ValueError:
         return False
 
@@ -869,8 +883,9 @@ class LiveViewer:
         """Configure (not start) the viewer.
 
         Args:
-            host: Address the server listens on; must be a loopback address unless
-                ``allow_remote`` is set.
+            host: Address the server listens on; must be ``localhost`` or an IPv4
+                loopback address unless ``allow_remote`` is set (IPv6 is not supported by
+                meshcat's server).
             port: Web port; default the first free port from 7000.
             allow_remote: Accept a non-loopback ``host`` (exposes the viewer on the network).
             start_timeout: Seconds to wait for the server to announce its URLs.
@@ -886,6 +901,7 @@ class LiveViewer:
             raise InvalidParameter(f"port must be in 1..65535, got {port}")
         self.host, self.port, self.start_timeout = host, port, float(start_timeout)
         self._proc: subprocess.Popen[bytes] | None = None
+        self._log: Any = None
         self._vis: meshcat.Visualizer | None = None
         self._scene: tuple[pin.Model, pin.GeometryModel, _SceneOptions] | None = None
         self.zmq_url: str | None = None
@@ -913,8 +929,9 @@ class LiveViewer:
         env = dict(os.environ)
         pkg_parent = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [pkg_parent, env.get("PYTHONPATH")]))
+        self._log = tempfile.TemporaryFile()  # the server's stderr (websocket messages)
         self._proc = subprocess.Popen(
-            self.server_command(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            self.server_command(), stdout=subprocess.PIPE, stderr=self._log,
             env=env, start_new_session=True,
         )  # fmt: skip
         self.zmq_url, self.web_url = self._read_urls()
@@ -923,18 +940,26 @@ class LiveViewer:
         return self
 
     def _read_urls(self) -> tuple[str, str]:
+        """Read ``zmq_url=...`` and ``web_url=...`` from the server, within the timeout."""
         assert self._proc is not None and self._proc.stdout is not None
-        urls: dict[str, str] = {}
+        fd, buf = self._proc.stdout.fileno(), b""
         deadline = time.monotonic() + self.start_timeout
-        while len(urls) < 2:
-            line = self._proc.stdout.readline().decode("utf-8", "replace").strip()
-            if "=" in line:
-                key, value = line.split("=", 1)
-                urls[key] = value
-            if (not line and self._proc.poll() is not None) or time.monotonic() > deadline:
+        while buf.count(b"\n") < 2:
+            left = deadline - time.monotonic()
+            chunk = os.read(fd, 4096) if left > 0 and select.select([fd], [], [], left)[0] else b""
+            if not chunk:  # timeout or the server exited
+                log = self._server_log()
                 self.close()
-                raise RuntimeError("the meshcat server did not start")
+                raise RuntimeError(f"the meshcat server did not start: {log}")
+            buf += chunk
+        urls = dict(line.split("=", 1) for line in buf.decode().splitlines() if "=" in line)
         return urls["zmq_url"], urls["web_url"]
+
+    def _server_log(self) -> str:
+        if self._log is None:
+            return ""
+        self._log.seek(0)
+        return self._log.read()[-2000:].decode("utf-8", "replace")
 
     @property
     def visualizer(self) -> meshcat.Visualizer:
@@ -1006,6 +1031,9 @@ class LiveViewer:
                 proc.wait()
         if proc is not None and proc.stdout is not None:
             proc.stdout.close()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
     def __enter__(self) -> LiveViewer:
         return self
@@ -1016,3 +1044,72 @@ class LiveViewer:
     def __del__(self) -> None:
         with contextlib.suppress(Exception):
             self.close()
+
+
+# --------------------------------------------------------------------------- apf3d objects
+_OBSTACLE_RGBA = (0.55, 0.55, 0.6, 0.9)
+
+
+def _scene_obstacles(scene: Any) -> list[Obstacle]:
+    return [(o.name, o.geometry(), o.placement, _OBSTACLE_RGBA) for o in scene.obstacles]
+
+
+def _goal_marker(scene: Any) -> np.ndarray:
+    if scene.goal.position is not None:
+        return np.asarray(scene.goal.position, dtype=float)
+    return scene.robot.end_effector_position(scene.goal.q)
+
+
+def _control_segments(scene: Any, path: np.ndarray, influence: float
+                      ) -> list[list[ControlSegment]]:
+    """Per row, the nearest-point segments inside the influence distance."""
+    from apf3d.distance import DistanceModel
+
+    dm = DistanceModel(scene.robot, scene.obstacles, influence_distance=influence,
+                       self_influence_distance=0.0)
+    out = []
+    for q in path:
+        dm.update(q)
+        c = dm.contacts(*dm.joint_poses())
+        out.append([(p, o, float(d)) for p, o, d in zip(c.point, c.other, c.distance,
+                                                         strict=True)])
+    return out
+
+
+def record_html(result: Any, scene: Any, out_path: str | os.PathLike[str], *,
+                visual: bool = False, control_points: bool = False,
+                t: ArrayLike | None = None) -> Path:
+    """Write the self-contained HTML replay of a :class:`~apf3d.PlanResult` in its scene.
+
+    Args:
+        result: the planning result.
+        scene: its scene (robot and obstacles).
+        out_path: HTML file to write.
+        visual: draw the visual meshes (about 15 MB for the Panda) instead of the collision
+            meshes (about 1.4 MB).
+        control_points: draw the nearest-point segments (robot to obstacle) of every row,
+            coloured by clearance.
+        t: times (s) of the rows; default ``result.t`` when it holds seconds, else 30 rows/s.
+    """
+    robot = scene.robot
+    geometry = robot.visual_model if visual else robot.collision_model
+    segments = _control_segments(scene, result.path, 0.2) if control_points else None
+    status = "success" if result.success else result.status.value
+    return record_html_from_model(
+        out_path, robot.model, geometry, result.path, obstacles=_scene_obstacles(scene),
+        end_effector=robot.end_effector, goal_position=_goal_marker(scene), t=t,
+        title=f"apf3d: {scene.name} ({robot.name}, {status})", control_points=segments,
+    )
+
+
+def show_scene(scene: Any, out_path: str | os.PathLike[str], *, visual: bool = False) -> Path:
+    """Render a scene's start (and joint goal) pose as an HTML page, without planning."""
+    robot = scene.robot
+    rows = [scene.start] if scene.goal.q is None else [scene.start, scene.start, scene.goal.q,
+                                                       scene.goal.q]
+    return record_html_from_model(
+        out_path, robot.model, robot.visual_model if visual else robot.collision_model,
+        np.array(rows), obstacles=_scene_obstacles(scene), end_effector=robot.end_effector,
+        goal_position=_goal_marker(scene), t=np.arange(len(rows), dtype=float), trail=False,
+        title=f"apf3d scene: {scene.name} ({robot.name})",
+    )

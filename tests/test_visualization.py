@@ -268,6 +268,13 @@ def test_invalid_inputs(panda_models, tmp_path):
         viz.record_html_from_model(out, model, col, q, obstacles=bad)
     with pytest.raises(DimensionMismatch):
         viz.record_html_from_model(out, model, col, q, control_points=[[]])
+    with pytest.raises(DimensionMismatch):
+        one = [("o", coal.Sphere(0.1), se3(1, 0, 0), (1.0, 0.0, 0.0))]
+        viz.record_html_from_model(out, model, col, q, obstacles=one, obstacle_placements=[[]])
+    with pytest.raises(DimensionMismatch):
+        viz.record_html_from_model(out, model, col, q, goal_position=[0.0, 1.0])
+    with pytest.raises(InvalidParameter):
+        viz.record_html_from_model(out, model, col, q, max_frames=1)
     assert not out.exists()
 
 
@@ -341,11 +348,11 @@ def test_live_viewer_construction_starts_nothing(monkeypatch):
 
 
 def test_live_viewer_refuses_public_hosts():
-    for host in ("0.0.0.0", "192.168.1.10", "example.org", "::"):
+    for host in ("0.0.0.0", "192.168.1.10", "example.org", "::", "::1"):
         with pytest.raises(InvalidParameter):
             viz.LiveViewer(host=host)
     assert viz.LiveViewer(host="0.0.0.0", allow_remote=True).host == "0.0.0.0"
-    assert viz.LiveViewer(host="::1").host == "::1"
+    assert viz.LiveViewer(host="127.0.0.2").host == "127.0.0.2"
     assert viz.LiveViewer(host="localhost").host == "localhost"
     with pytest.raises(InvalidParameter):
         viz.LiveViewer(port=70000)

@@ -1,0 +1,222 @@
+"""Tests of apf3d.validate: dense path validation and start/goal collision checks (Panda)."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from apf3d.exceptions import DimensionMismatch, InvalidParameter, SceneError, StartInCollision
+from apf3d.planner import plan
+from apf3d.result import Collision, Validation
+from apf3d.scene import Obstacle, Scene, load_scene, scene_from_dict
+from apf3d.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
+
+READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # hand at about (0.31, 0, 0.49)
+
+
+def ready(joint1: float) -> np.ndarray:
+    """The ready pose turned by ``joint1`` about the base."""
+    return np.array([joint1, *READY[1:]])
+
+
+# A configuration whose forearm folds onto the base: q4 near its lower limit (-3.0718) and q6 at
+# the extreme 0 (its lower limit is -0.0175); nothing but the robot itself is hit.
+SELF_COLLIDING = np.array([0.0, 0.5, 0.0, -3.0, 0.0, 0.0, 0.0])
+
+WALL = {"name": "wall", "type": "box", "position": [0.3, 0.0, 0.45],
+        "half_extents": [0.06, 0.005, 0.1]}  # 1 cm thin, in the hand's way at joint1 = 0
+FAR = {"name": "far_ball", "type": "sphere", "position": [2.0, 2.0, 2.0], "radius": 0.1}
+
+
+def make_scene(obstacles: list[dict[str, Any]], start: np.ndarray, goal: np.ndarray,
+               **extra: Any) -> Scene:
+    return scene_from_dict({"name": "validate", "robot": "panda", "start": list(start),
+                            "goal": {"q": list(goal)}, "obstacles": obstacles, **extra})
+
+
+@pytest.fixture(scope="module")
+def wall_scene() -> Scene:
+    return make_scene([WALL, FAR], ready(-0.8), ready(0.6))
+
+
+def test_thin_box_between_two_free_rows_is_caught_by_interpolation(wall_scene: Scene) -> None:
+    robot = wall_scene.robot
+    path = np.array([ready(-0.8), ready(-0.6), ready(0.6)])
+    for row in path:  # every row is free on its own ...
+        assert validate_path(robot, wall_scene, row[None, :]).valid
+    # ... and so is the path when only the rows are checked
+    assert validate_path(robot, wall_scene, path, resolution=10.0) == Validation(True, 3)
+
+    result = validate_path(robot, wall_scene, path)
+
+    assert not result.valid
+    hit = result.collision
+    assert isinstance(hit, Collision)
+    assert hit.step == 2  # between rows 1 and 2
+    assert hit.link in {"panda_hand", "panda_leftfinger", "panda_rightfinger", "panda_link7"}
+    assert hit.other == "wall" and not hit.self_collision
+    assert str(hit) == f"step 2: link {hit.link} collides with obstacle wall"
+    assert -0.6 < hit.q[0] < 0.6
+    np.testing.assert_array_equal(hit.q[1:], READY[1:])
+    assert CollisionChecker(robot, wall_scene.obstacles).first_collision(hit.q) == (
+        hit.link, "wall", False)
+    # the check stops at the first collision: 1 + 20 (row 1) + some of the 120 of row 2
+    assert 21 < result.checks < 1 + 20 + 120
+
+
+def test_obstacles_can_be_given_as_a_list(wall_scene: Scene) -> None:
+    path = np.array([ready(-0.6), ready(0.6)])
+    assert not validate_path(wall_scene.robot, list(wall_scene.obstacles), path).valid
+    assert validate_path(wall_scene.robot, [], path).valid
+
+
+def test_free_path_counts_the_interpolated_configurations(wall_scene: Scene) -> None:
+    assert RESOLUTION == 0.01
+    q = ready(-0.8)
+    step1 = q + [-0.25, 0, 0, 0, 0, 0, 0]  # 25 checks
+    step2 = step1 + [0, 0.05, 0, 0, 0, -0.03, 0]  # 5 checks (largest joint motion 0.05)
+    path = np.array([q, step1, step2, step2])  # a repeated row is checked once
+
+    result = validate_path(wall_scene.robot, wall_scene, path)
+
+    assert result == Validation(True, 1 + 25 + 5 + 1)
+    assert result.collision is None
+    coarse = validate_path(wall_scene.robot, wall_scene, path, resolution=0.05)
+    assert coarse.checks == 1 + 5 + 1 + 1
+    assert validate_path(wall_scene.robot, wall_scene, path[:1]).checks == 1
+    assert validate_path(wall_scene.robot, wall_scene, path.tolist()).valid  # lists are fine
+
+
+def test_self_collision_is_detected_or_ignored(wall_scene: Scene) -> None:
+    robot = wall_scene.robot
+    far = wall_scene.obstacles[1:]
+    hit = CollisionChecker(robot, far, self_collision=True).first_collision(SELF_COLLIDING)
+    assert hit is not None and hit[2]  # a self-collision ...
+    assert hit[0] in robot.link_names and hit[1] in robot.link_names
+    assert CollisionChecker(robot, far, self_collision=False).first_collision(
+        SELF_COLLIDING) is None  # ... and nothing else
+    path = np.array([READY, SELF_COLLIDING])
+
+    result = validate_path(robot, far, path, self_collision=True)
+
+    assert not result.valid
+    assert result.collision is not None and result.collision.self_collision
+    assert result.collision.step == 1
+    assert result.collision.other in robot.link_names
+    assert " collides with link " in str(result.collision)
+    ignored = validate_path(robot, far, path, self_collision=False)
+    assert ignored.valid and ignored.collision is None
+    largest = float(np.max(np.abs(SELF_COLLIDING - READY)))  # q6: 1.571 rad
+    assert ignored.checks == 1 + math.ceil(largest / RESOLUTION) == 159
+
+
+@pytest.mark.parametrize(("path", "message"), [
+    (np.zeros(7), r"path must have shape \(N, 7\), got \(7,\)"),
+    (np.zeros((3, 6)), r"path must have shape \(N, 7\), got \(3, 6\)"),
+    (np.zeros((0, 7)), r"path must have shape \(N, 7\), got \(0, 7\)"),
+    (np.zeros((2, 7, 1)), r"path must have shape \(N, 7\), got \(2, 7, 1\)"),
+])
+def test_bad_path_shape(wall_scene: Scene, path: np.ndarray, message: str) -> None:
+    with pytest.raises(DimensionMismatch, match=message):
+        validate_path(wall_scene.robot, wall_scene, path)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_path(wall_scene: Scene, bad: float) -> None:
+    path = np.array([ready(-0.8), ready(-0.7)])
+    path[1, 3] = bad
+    with pytest.raises(InvalidParameter, match="path has non-finite values"):
+        validate_path(wall_scene.robot, wall_scene, path)
+
+
+@pytest.mark.parametrize("resolution", [0.0, -0.01])
+def test_non_positive_resolution(wall_scene: Scene, resolution: float) -> None:
+    path = np.array([ready(-0.8), ready(-0.7)])
+    with pytest.raises(InvalidParameter, match=f"resolution must be positive, got {resolution}"):
+        validate_path(wall_scene.robot, wall_scene, path, resolution=resolution)
+
+
+@pytest.mark.xfail(reason="validate.py validate_path (line 110) tests `resolution <= 0`, which "
+                   "is False for NaN: _dense then fails in int(np.ceil(nan)) with a bare "
+                   "ValueError 'cannot convert float NaN to integer'", strict=True,
+                   raises=ValueError)
+def test_nan_resolution(wall_scene: Scene) -> None:
+    path = np.array([ready(-0.8), ready(-0.7)])
+    with pytest.raises(InvalidParameter, match="resolution must be"):
+        validate_path(wall_scene.robot, wall_scene, path, resolution=math.nan)
+
+
+# ----------------------------------------------------------------------------- check_endpoints
+def test_free_endpoints_pass(wall_scene: Scene) -> None:
+    check_endpoints(wall_scene)  # no error
+
+
+def test_start_inside_an_obstacle(tmp_path: Path) -> None:
+    path = tmp_path / "start.toml"
+    path.write_text(f"""
+name = "start_in_ball"
+robot = "panda"
+start = {list(READY)}
+[goal]
+q = {ready(-0.8).tolist()}
+[[obstacles]]
+name = "ball"
+type = "sphere"
+position = [0.31, 0.0, 0.49]
+radius = 0.05
+""")
+    scene = load_scene(path)
+    with pytest.raises(StartInCollision,
+                       match=f"^{re.escape(str(path))}: start: start configuration is in "
+                             r"collision: link panda_\w+ collides with obstacle ball$") as info:
+        check_endpoints(scene)
+    assert info.value.key == "start" and info.value.file == str(path)
+    assert isinstance(info.value, SceneError)
+    with pytest.raises(StartInCollision, match=r"start\.toml: start: .*obstacle ball"):
+        plan(scene)  # the planner refuses it before planning
+
+
+def test_goal_in_collision(wall_scene: Scene) -> None:
+    scene = make_scene([WALL, FAR], ready(-0.8), ready(0.0))
+    with pytest.raises(StartInCollision,
+                       match=r"^validate: goal\.q: goal configuration is in collision: "
+                             r"link panda_\w+ collides with obstacle wall$") as info:
+        check_endpoints(scene)
+    assert info.value.key == "goal.q"
+
+
+def test_self_colliding_start_names_both_links(wall_scene: Scene) -> None:
+    scene = make_scene([FAR], SELF_COLLIDING, ready(-0.8))
+    with pytest.raises(StartInCollision,
+                       match=r"start configuration is in collision: link panda_\w+ collides "
+                             r"with link panda_\w+$"):
+        check_endpoints(scene)
+
+
+def test_position_goal_only_checks_the_start(wall_scene: Scene) -> None:
+    scene = scene_from_dict({"name": "p", "robot": "panda", "start": list(ready(-0.8)),
+                             "goal": {"position": [0.3, 0.0, 0.45]}, "obstacles": [WALL]})
+    check_endpoints(scene)  # the goal position is inside the wall, but it is not a configuration
+
+
+def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path, wall_scene: Scene) -> None:
+    """A BVH mesh obstacle (an OBJ cube of half side 5 cm) around the hand is found."""
+    corners = [[(1 if i & b else -1) * 0.05 for b in (1, 2, 4)] for i in range(8)]
+    quads = [(0, 2, 6, 4), (1, 5, 7, 3), (0, 4, 5, 1), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5)]
+    lines = ["v {} {} {}".format(*c) for c in corners]
+    lines += [f"f {a + 1} {b + 1} {c + 1}\nf {a + 1} {c + 1} {d + 1}" for a, b, c, d in quads]
+    (tmp_path / "cube.obj").write_text("\n".join(lines) + "\n")
+    cube = {"name": "cube", "type": "mesh", "file": "cube.obj", "position": [0.31, 0.0, 0.49]}
+    scene = scene_from_dict({"name": "m", "robot": "panda", "start": list(ready(-0.8)),
+                             "goal": {"q": READY}, "obstacles": [cube]},
+                            file=tmp_path / "m.toml")
+    assert isinstance(scene.obstacles[0], Obstacle)
+    with pytest.raises(StartInCollision, match=r"m\.toml: goal\.q: .*obstacle cube$"):
+        check_endpoints(scene)
+    result = validate_path(scene.robot, scene, np.array([ready(-0.8), READY]))
+    assert not result.valid and result.collision.other == "cube"
