@@ -89,6 +89,9 @@ class DistanceModel:
         self.influence_distance = float(influence_distance)
         self.self_influence_distance = float(self_influence_distance)
         self.obstacle_names = tuple(o.name for o in obstacles)
+        self.obstacles = tuple(obstacles)
+        self._moving = [k for k, o in enumerate(obstacles) if o.is_moving]
+        self.time = 0.0
         self.geom_model = pin.GeometryModel()
         self._robot_geoms, self._robot_names = self._add_robot(robot, mode)
         self._obstacle_geoms = [self._add_obstacle(o) for o in obstacles]
@@ -172,6 +175,26 @@ class DistanceModel:
         self._self_b = np.array([index[self.geom_model.collisionPairs[int(p)].second]
                                  for p in self._self_pairs], dtype=int)
         self._self_radius = self._rob_radius[self._self_a] + self._rob_radius[self._self_b]
+
+    @property
+    def has_moving_obstacles(self) -> bool:
+        """True when some obstacle moves."""
+        return bool(self._moving)
+
+    def set_time(self, t: float) -> None:
+        """Move the moving obstacles to their poses at time ``t`` (s)."""
+        if not self._moving or t == self.time:
+            return
+        self.time = t
+        objs = self.geom_model.geometryObjects
+        for k in self._moving:
+            obs = self.obstacles[k]
+            pose = obs.placement_at(t)
+            g = self._obstacle_geoms[k]
+            objs[g].placement = pose
+            self._obs_center[k] = pose.act(_aabb_center(objs[g].geometry)) \
+                if obs.type == "mesh" else pose.translation
+            self._obs_rot[k] = pose.rotation
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:

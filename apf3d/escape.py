@@ -11,8 +11,9 @@ checked by the planner):
 Escapes, each a strategy object tried in a configurable order within an iteration budget:
 
 * :class:`VirtualTarget`: a temporary attractor for the end effector (the paper): candidates are
-  the goal's approach point (for joint goals: ``approach_distance`` back along the hand's z axis
-  at the goal) and points around the end effector; the attraction gain is raised so that the
+  the retract point (``approach_distance`` back along the hand's current z axis), the goal's
+  approach point (for joint goals: the same distance back along the hand's z axis at the goal)
+  and random points around the end effector; the attraction gain is raised so that the
   virtual point's descending gradient exceeds the ascending gradient around the minimum (the
   paper's selection principle). It is released once the end effector reaches it or stalls.
 * :class:`VirtualObstacle`: a temporary joint-space repulsor at the minimum that pushes the arm
@@ -132,8 +133,9 @@ class VirtualTarget(Strategy):
 
     def _targets(self, ctx: EscapeContext) -> list[np.ndarray]:
         field = ctx.field
-        ee, _ = field.end_effector(ctx.q)
-        out = []
+        ee, z_axis = field.end_effector(ctx.q)
+        # Retract: back the hand out along its own approach axis (out of a shelf or a cage).
+        out = [ee - self.approach_distance * z_axis]
         if field.goal.q is not None and not self._tried_approach:
             self._tried_approach = True
             p_goal, z_goal = field.end_effector(field.goal.q)

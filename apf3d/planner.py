@@ -79,6 +79,10 @@ class PlannerOptions:
             come closer; taken when collision-free.
         orientation_point_offset: distance (m) of the two hand-frame attraction points from the
             end effector.
+        dt: planner clock (s): row ``k`` of the path is at ``t = k dt`` and sees the moving
+            obstacles there.
+        bidirectional: for joint goals, also descend from the goal towards the start and join
+            the two fronts with a collision-free straight segment.
         escapes: local-minimum escape strategies, tried in this order, cyclically (see
             :mod:`apf3d.escape`); empty for the paper's plain APF.
         max_escapes: most escapes of one run.
@@ -108,6 +112,8 @@ class PlannerOptions:
     goal_repulsion_distance: float = 0.2
     goal_connect: bool = True
     orientation_point_offset: float = 0.1
+    dt: float = 0.01
+    bidirectional: bool = True
     escapes: tuple[str, ...] = ESCAPE_STRATEGIES
     max_escapes: int = 12
     progress_window: int = 60
@@ -132,7 +138,7 @@ class PlannerOptions:
                 raise InvalidParameter(f"{f.name} must be finite, got {value!r}")
         for name in ("attractive_gain", "conic_distance", "influence_distance", "step_gain",
                      "max_step", "max_iterations", "joint_tolerance", "position_tolerance",
-                     "orientation_tolerance", "orientation_point_offset"):
+                     "orientation_tolerance", "orientation_point_offset", "dt"):
             if getattr(self, name) <= 0:
                 raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)!r}")
         self._check_escapes()
@@ -248,6 +254,15 @@ class PotentialField:
         return np.einsum("nij,nj->ni", rot[j], self._att_offset) + trans[j]
 
     # ------------------------------------------------------------------ evaluation
+    def set_time(self, t: float) -> None:
+        """Place the moving obstacles at time ``t`` (s)."""
+        self.distance.set_time(t)
+
+    @property
+    def dynamic(self) -> bool:
+        """True when some obstacle moves."""
+        return self.distance.has_moving_obstacles
+
     def end_effector(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World position (m) and z axis of the end effector at ``q``."""
         import pinocchio as pin
@@ -374,14 +389,21 @@ class PotentialField:
         return np.clip(q + dq, self.lower, self.upper)
 
     # ------------------------------------------------------------------ straight segments
-    def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float
-                           ) -> np.ndarray | None:
-        """Clearances at ``resolution`` along the straight segment, or None if it collides."""
+    def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
+                           t0: float | None = None) -> np.ndarray | None:
+        """Clearances at ``resolution`` along the straight segment, or None if it collides.
+
+        With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
+        (each sample becomes a path row).
+        """
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
         order = _bisection_order(n)
         clear = np.empty(n)
         dm = self.distance
+        timed = t0 is not None and self.dynamic
         for k in order:
+            if timed:
+                dm.set_time(t0 + (k + 1) * self.options.dt)
             q = qa + (qb - qa) * ((k + 1) / n)
             dm.update(q)
             contacts = dm.contacts(*dm.joint_poses())
@@ -459,13 +481,15 @@ def plan(
     check_endpoints(scene)
     t0 = time.perf_counter()
     field = PotentialField(robot, scene.obstacles, scene.goal, opts)
-    descent = _Descent(field, start, opts)
+    descent = _make_descent(field, scene, start, opts)
     status = descent.run()
-    trace, iterations = descent.trace, descent.iterations
+    trace, iterations = descent.fwd.trace if isinstance(descent, _Bidirectional) else \
+        descent.trace, descent.iterations
     planning_time = time.perf_counter() - t0
     path = np.array(trace.path)
+    times = np.arange(len(path), dtype=float) * opts.dt
     if opts.validate:
-        validation = validate_path(robot, scene, path)
+        validation = validate_path(robot, scene, path, t=times)
     else:
         validation = Validation(True, 0)
     reached = status is PlanStatus.REACHED
@@ -476,8 +500,18 @@ def plan(
         planning_time_s=planning_time, validation=validation, scene=scene.name,
         robot=robot.name, joint_names=robot.joint_names, segments=tuple(trace.segments),
         events=tuple(descent.events),
-        t=np.arange(len(path), dtype=float),
+        t=times,
     )
+
+
+def _make_descent(field: PotentialField, scene: Scene, start: np.ndarray,
+                  opts: PlannerOptions) -> _Descent | _Bidirectional:
+    forward = _Descent(field, start, opts)
+    if not opts.bidirectional or scene.goal.q is None or field.dynamic:
+        return forward
+    back_opts = dataclasses.replace(opts, goal_connect=False, seed=opts.seed + 1)
+    back_field = PotentialField(scene.robot, scene.obstacles, Goal(q=start), back_opts)
+    return _Bidirectional(forward, _Descent(back_field, scene.goal.q.copy(), back_opts), opts)
 
 
 def _resolve_options(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None
@@ -505,42 +539,56 @@ class _Descent:
         self.minima: list[tuple[float, int]] = []  # (goal distance, row) of visited minima
         self.iterations = 0
         self.q = start.copy()
+        field.set_time(0.0)
         self.state, self.points = field.evaluate(self.q)
         self.trace.add(self.q, self.state)
         self.seg_start = 0
         self.last_try = np.inf
+        self.scale = 1.0
 
     # ------------------------------------------------------------------ main loop
-    def run(self) -> PlanStatus:
-        field, opts = self.field, self.opts
-        scale = 1.0
-        while self.iterations < opts.max_iterations:
-            if field.reached(self.q, self.state, self.points):
+    def tick(self) -> PlanStatus | None:
+        """One iteration; a final status, or None to go on."""
+        field = self.field
+        if field.reached(self.q, self.state, self.points):
+            self._close("apf")
+            _finish_at_goal(field, self.trace)
+            return PlanStatus.REACHED
+        if self._try_connect():
+            return PlanStatus.REACHED
+        self.iterations += 1
+        stuck, self.scale = self._advance(self.scale)
+        if stuck is not None:
+            if not self._escape(stuck):
                 self._close("apf")
-                _finish_at_goal(field, self.trace)
-                return PlanStatus.REACHED
-            if self._try_connect():
-                return PlanStatus.REACHED
-            self.iterations += 1
-            stuck, scale = self._advance(scale)
-            if stuck is not None:
-                if not self._escape(stuck):
-                    self._close("apf")
-                    return PlanStatus.STUCK
-                scale = 1.0
-        reached = field.reached(self.q, self.state, self.points)
+                return PlanStatus.STUCK
+            self.scale = 1.0
+        return None
+
+    def run(self) -> PlanStatus:
+        """Iterate until a stopping criterion of Table I."""
+        while self.iterations < self.opts.max_iterations:
+            status = self.tick()
+            if status is not None:
+                return status
+        return self.finish()
+
+    def finish(self) -> PlanStatus:
+        """Close the run at the iteration cap."""
+        reached = self.field.reached(self.q, self.state, self.points)
         self._close("apf")
         if reached:
-            _finish_at_goal(field, self.trace)
+            _finish_at_goal(self.field, self.trace)
         return PlanStatus.REACHED if reached else PlanStatus.MAX_ITERATIONS
 
     def _advance(self, scale: float) -> tuple[str | None, float]:
         """One iteration of eq. 22 with backtracking; returns (detection or None, new scale)."""
         q_new = self.field.step(self.q, self.state, scale)
-        if np.max(np.abs(q_new - self.q)) < self.opts.stall_step:
+        if np.max(np.abs(q_new - self.q)) < self.opts.stall_step and not self.field.dynamic:
             return "moment", scale
+        self.field.set_time(self.row_time(len(self.trace.path)))
         new_state, new_points = self.field.evaluate(q_new)
-        if new_state.potential > self.state.potential:
+        if new_state.potential > self.state.potential and not self.field.dynamic:
             if scale <= MIN_STEP_SCALE:
                 # Even a step 64x shorter climbs: q sits at the bottom of a valley, the moment
                 # has vanished at the step resolution (criterion b).
@@ -550,6 +598,10 @@ class _Descent:
         self.trace.add(self.q, self.state)
         kind = self.detector.update(self.q, self.state.goal_distance) if self.strategies else None
         return kind, min(1.0, 2.0 * scale)
+
+    def row_time(self, row: int) -> float:
+        """Planner-clock time (s) of a path row."""
+        return row * self.opts.dt
 
     def _close(self, name: str) -> None:
         """End the current segment (merged with the previous one of the same strategy)."""
@@ -566,9 +618,8 @@ class _Descent:
             return False
         self.last_try = self.state.goal_distance
         self._close("apf")
-        if _connect(self.field, self.q, self.trace):
-            return True
-        return False
+        t0 = self.row_time(len(self.trace.path) - 1)
+        return _connect(self.field, self.q, self.trace, t0, self.opts.dt)
 
     # ------------------------------------------------------------------ escapes
     def _escape(self, kind: str) -> bool:
@@ -587,6 +638,7 @@ class _Descent:
         rows = rows[: max(budget, 0)]
         self.iterations += len(rows)
         for q in rows:
+            self.field.set_time(self.row_time(len(self.trace.path)))
             state, _ = self.field.evaluate(q)
             self.trace.add(q, state)
         self.events.append(EscapeEvent(self.iterations, kind, ctx.q, self.state.goal_distance,
@@ -606,7 +658,8 @@ class _Descent:
         here = (self.state.goal_distance, len(self.trace.path) - 1)
         best = min(self.minima) if self.minima else None
         self.minima.append(here)
-        if best is None or here[0] <= best[0] or self.events[-1].strategy != "random_walk":
+        if (best is None or here[0] <= best[0] or self.events[-1].strategy != "random_walk"
+                or self.field.dynamic):  # cutting the path back would rewind the clock
             return
         row = best[1]
         self.trace.truncate(row)
@@ -619,12 +672,15 @@ class _Descent:
         """Plain descent (no escapes) from ``q``: the rows it visits."""
         field = self.field
         rows: list[np.ndarray] = []
+        base = len(self.trace.path)
+        field.set_time(self.row_time(base - 1))
         state, _ = field.evaluate(q)
         scale = 1.0
         for _ in range(iterations):
             q_new = field.step(q, state, scale)
             if np.max(np.abs(q_new - q)) < self.opts.stall_step:
                 break
+            field.set_time(self.row_time(base + len(rows)))
             new_state, _ = field.evaluate(q_new)
             if new_state.potential > state.potential:
                 if scale <= MIN_STEP_SCALE:
@@ -639,6 +695,98 @@ class _Descent:
         return rows
 
 
+class _Bidirectional:
+    """Descents from the start towards the goal and from the goal towards the start, joined by
+    the first collision-free straight segment between the two fronts (joint goals only).
+
+    The reverse descent is the same APF with the start as its goal; it backs the arm out of the
+    tight places goals often sit in (a shelf, a cage), where the forward descent gets stuck at
+    the entrance.
+    """
+
+    def __init__(self, forward: _Descent, backward: _Descent, opts: PlannerOptions) -> None:
+        self.fwd, self.bwd, self.opts = forward, backward, opts
+        self.last_gap = np.inf
+        self.joined = False
+
+    @property
+    def iterations(self) -> int:
+        return self.fwd.iterations + self.bwd.iterations
+
+    def run(self) -> PlanStatus:
+        alive = {"fwd": True, "bwd": True}
+        while self.iterations < self.opts.max_iterations and any(alive.values()):
+            for name, d in (("fwd", self.fwd), ("bwd", self.bwd)):
+                if not alive[name]:
+                    continue
+                status = d.tick()
+                if status is PlanStatus.REACHED:
+                    if d is self.bwd:
+                        self._adopt_reverse()
+                    return status
+                if status is PlanStatus.STUCK:
+                    alive[name] = False
+            if self._try_join():
+                return PlanStatus.REACHED
+        status = self.fwd.finish() if alive["fwd"] else PlanStatus.STUCK
+        return status if any(alive.values()) else PlanStatus.STUCK
+
+    def _try_join(self) -> bool:
+        gap = float(np.max(np.abs(self.fwd.q - self.bwd.q)))
+        if gap >= 0.8 * self.last_gap:
+            return False
+        self.last_gap = gap
+        field = self.fwd.field
+        resolution = min(self.opts.max_step, 0.01)
+        clear = field.segment_clearances(self.fwd.q, self.bwd.q, resolution)
+        if clear is None:
+            return False
+        self._join(clear)
+        return True
+
+    def _join(self, clear: np.ndarray) -> None:
+        """Forward rows + the joining segment + the reverse rows backwards (ending at the goal)."""
+        fwd, trace = self.fwd, self.fwd.trace
+        fwd._close("apf")
+        first = len(trace.path) - 1
+        qa, qb = fwd.q, self.bwd.q
+        n = len(clear)
+        for k in range(n - 1):
+            trace.path.append(qa + (qb - qa) * ((k + 1) / n))
+            trace.clearance.append(float(clear[k]))
+            trace.potential.append(float("nan"))
+            trace.goal_distance.append(float("nan"))
+        trace.segments.append(("connect", first, len(trace.path)))
+        self._append_reverse(trace)
+        _fill_records(fwd.field, trace, first + 1)
+        self.joined = True
+
+    def _append_reverse(self, trace: _Trace) -> None:
+        back = self.bwd.trace
+        first = len(trace.path)
+        for i in range(len(back.path) - 1, -1, -1):
+            trace.path.append(back.path[i])
+            trace.clearance.append(back.clearance[i])
+            trace.potential.append(float("nan"))
+            trace.goal_distance.append(float("nan"))
+        trace.segments.append(("apf-reverse", first, len(trace.path) - 1))
+
+    def _adopt_reverse(self) -> None:
+        """The reverse descent reached the start: its path, reversed, is the plan."""
+        trace = self.fwd.trace
+        trace.truncate(-1)
+        trace.segments.clear()
+        self._append_reverse(trace)
+        _fill_records(self.fwd.field, trace, 0)
+        self.joined = True
+
+    @property
+    def events(self) -> list[EscapeEvent]:
+        reverse = [dataclasses.replace(e, strategy=f"reverse:{e.strategy}")
+                   for e in self.bwd.events]
+        return [*self.fwd.events, *reverse]
+
+
 def _should_connect(field: PotentialField, state: FieldState, last_try: float) -> bool:
     """Try the straight segment to a joint goal when the arm came 20 % closer since last time."""
     if not field.options.goal_connect or field.goal.q is None:
@@ -646,12 +794,14 @@ def _should_connect(field: PotentialField, state: FieldState, last_try: float) -
     return state.goal_distance < 0.8 * last_try
 
 
-def _connect(field: PotentialField, q: np.ndarray, trace: _Trace) -> bool:
+def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.0,
+             dt: float = 0.0) -> bool:
     """Append the straight segment to the goal if it is collision-free."""
     goal = field.goal.q
-    assert goal is not None
+    if goal is None:
+        return False
     resolution = min(field.options.max_step, 0.01)
-    clear = field.segment_clearances(q, goal, resolution)
+    clear = field.segment_clearances(q, goal, resolution, t0)
     if clear is None:
         return False
     first = len(trace.path) - 1
@@ -663,14 +813,25 @@ def _connect(field: PotentialField, q: np.ndarray, trace: _Trace) -> bool:
         trace.potential.append(float("nan"))
         trace.goal_distance.append(float(np.max(np.abs(goal - qk))))
     trace.segments.append(("connect", first, len(trace.path) - 1))
-    _fill_potential(field, trace, first + 1)
+    _fill_potential(field, trace, first + 1, dt)
     return True
 
 
-def _fill_potential(field: PotentialField, trace: _Trace, first: int) -> None:
+def _fill_potential(field: PotentialField, trace: _Trace, first: int, dt: float) -> None:
+    for i in range(first, len(trace.path)):
+        field.set_time(i * dt)
+        state, _ = field.evaluate(trace.path[i])
+        trace.potential[i] = state.potential
+
+
+def _fill_records(field: PotentialField, trace: _Trace, first: int) -> None:
+    """Potential and goal distance (of the forward field) of rows from ``first`` on."""
     for i in range(first, len(trace.path)):
         state, _ = field.evaluate(trace.path[i])
         trace.potential[i] = state.potential
+        trace.goal_distance[i] = state.goal_distance
+        if not np.isfinite(trace.clearance[i]):
+            trace.clearance[i] = state.clearance
 
 
 def _finish_at_goal(field: PotentialField, trace: _Trace) -> None:
@@ -680,5 +841,6 @@ def _finish_at_goal(field: PotentialField, trace: _Trace) -> None:
     q_goal = field.goal.q.copy()
     if np.array_equal(trace.path[-1], q_goal):
         return
+    field.set_time(len(trace.path) * field.options.dt)
     state, _ = field.evaluate(q_goal)
     trace.add(q_goal, state)

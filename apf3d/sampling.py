@@ -127,8 +127,9 @@ def shortcut(
     1. Random shortcutting: ``iterations`` times, pick two rows ``i < j`` (``np.random``'s
        ``default_rng(seed)``) and replace the rows between them by the straight segment when that
        is collision-free and shorter.
-    2. Waypoint reduction: one pass from the start drops every row whose removal keeps the
-       straight segment between its neighbours collision-free.
+    2. Waypoint reduction: from the start, jump to the furthest row a free straight segment
+       reaches (doubling then bisection search), then one pass drops every remaining row whose
+       removal keeps the straight segment between its neighbours collision-free.
 
     Every new segment is checked at exactly the configurations :func:`validate_path` checks at
     ``resolution`` (exact geometry, environment and self collisions), midpoints first with an early
@@ -163,7 +164,7 @@ def shortcut(
     rows = _drop_duplicates(path)
     rows = _random_shortcuts(checker, rows, np.random.default_rng(seed), int(iterations),
                              resolution)
-    rows = _reduce_waypoints(checker, rows, resolution)
+    rows = _reduce_waypoints(checker, _furthest_visible(checker, rows, resolution), resolution)
     out = np.array(rows)
     validation = checker.check_path(out, resolution)
     if not validation.valid:
@@ -215,8 +216,39 @@ def _random_shortcuts(checker: CollisionChecker, rows: list[np.ndarray],
     return rows
 
 
+def _furthest_visible(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
+                      ) -> list[np.ndarray]:
+    """From each kept row, jump to the furthest row reachable by a free straight segment.
+
+    The furthest row is searched by doubling then bisection (O(log N) segment checks per kept
+    row, instead of one check per dropped row): cheap on APF paths of hundreds of rows.
+    Visibility is not monotonic, so this may keep a row the next pass can still drop.
+    """
+    out = [rows[0]]
+    a, last = 0, len(rows) - 1
+    while a < last:
+        good, bad, span = a + 1, None, 2  # a -> a + 1 is a segment of the input
+        while good < last:
+            k = min(a + span, last)
+            if not segment_is_free(checker, rows[a], rows[k], resolution, end_first=False):
+                bad = k
+                break
+            good, span = k, span * 2
+        if bad is not None:
+            while bad - good > 1:
+                mid = (good + bad) // 2
+                if segment_is_free(checker, rows[a], rows[mid], resolution, end_first=False):
+                    good = mid
+                else:
+                    bad = mid
+        out.append(rows[good])
+        a = good
+    return out
+
+
 def _reduce_waypoints(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
                       ) -> list[np.ndarray]:
+    """One pass: drop each row whose neighbours are joined by a free straight segment."""
     if len(rows) < 3:
         return rows
     out = [rows[0]]
@@ -257,10 +289,8 @@ def _motion_validator_class() -> type:
             self.checker = checker
             self.nq = nq
             self.resolution = resolution
-            self.calls = 0
 
         def checkMotion(self, s1: Any, s2: Any) -> bool:  # noqa: N802 - OMPL's name
-            self.calls += 1
             qa = _to_array(s1, self.nq)
             qb = _to_array(s2, self.nq)
             return segment_is_free(self.checker, qa, qb, self.resolution, end_first=True)
@@ -299,7 +329,8 @@ def plan_rrtconnect(
         solution, else MAX_ITERATIONS with the best partial path of the start tree (at least the
         start). ``success`` = solved and the path passes :func:`validate_path` (at
         ``min(resolution, 0.01)``). ``clearance`` is the robot-obstacle clearance at each row
-        (exact below 0.5 m, a lower bound above), ``potential`` is zero, ``goal_distance`` is
+        (exact below 0.5 m, a finite lower bound above; inf only in a scene without obstacles,
+        as with :func:`apf3d.plan`), ``potential`` is zero, ``goal_distance`` is
         ``|q - q_goal|_inf`` (rad), ``iterations`` counts RRTConnect iterations.
 
     Raises:

@@ -34,7 +34,8 @@ _SIZE_KEYS = {
     "mesh": ("file",),
 }
 _OBSTACLE_KEYS = {"name", "type", "position", "quaternion_xyzw", "radius", "half_extents",
-                  "length", "file", "scale", "color"}
+                  "length", "file", "scale", "color", "velocity", "angular_velocity",
+                  "waypoints"}
 _SCENE_KEYS = {"name", "robot", "start", "goal", "obstacles", "planner", "description"}
 _ROBOT_KEYS = {"name", "urdf", "srdf", "package_dirs", "locked_joints", "end_effector"}
 _GOAL_KEYS = {"q", "position", "orientation_xyzw"}
@@ -65,6 +66,32 @@ class Obstacle:
     length: float = 0.0
     file: Path | None = None
     scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+    velocity: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
+    waypoints: np.ndarray | None = None
+
+    @property
+    def is_moving(self) -> bool:
+        """True when the obstacle has a velocity or waypoints."""
+        return self.velocity is not None or self.angular_velocity is not None or \
+            self.waypoints is not None
+
+    def placement_at(self, t: float) -> pin.SE3:
+        """World pose at time ``t`` (s): constant linear and angular velocity (about the
+        obstacle's centre, world frame), or linear interpolation between timed waypoints
+        (held before the first and after the last)."""
+        base = self.placement
+        if not self.is_moving:
+            return base
+        if self.waypoints is not None:
+            wp = self.waypoints
+            pos = np.array([np.interp(t, wp[:, 0], wp[:, k]) for k in (1, 2, 3)])
+            return pin.SE3(base.rotation, pos)
+        pos = base.translation + (self.velocity if self.velocity is not None else 0.0) * t
+        rot = base.rotation
+        if self.angular_velocity is not None:
+            rot = pin.exp3(np.asarray(self.angular_velocity, dtype=float) * t) @ rot
+        return pin.SE3(rot, np.asarray(pos, dtype=float))
 
     @property
     def placement(self) -> pin.SE3:
@@ -424,10 +451,10 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
         extra.discard("scale")
     for k in extra & set(item):
         raise ctx.error(f"{key}.{k}", f"not a key of a {kind}")
-    args: dict[str, Any] = {
-        "name": name, "type": kind,
-        "position": ctx.vector(item.get("position"), f"{key}.position", 3),
-    }
+    args: dict[str, Any] = {"name": name, "type": kind}
+    args.update(_motion_args(ctx, item, key))
+    if "position" in item or "waypoints" not in item:
+        args["position"] = ctx.vector(item.get("position"), f"{key}.position", 3)
     if "quaternion_xyzw" in item:
         args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"], f"{key}.quaternion_xyzw")
     if "radius" in _SIZE_KEYS[kind]:
@@ -439,6 +466,26 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
     if kind == "mesh":
         args.update(_mesh_args(ctx, item, key))
     return Obstacle(**args)
+
+
+def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
+    """velocity / angular_velocity (constant), or waypoints [[t, x, y, z], ...]."""
+    out: dict[str, Any] = {}
+    for k in ("velocity", "angular_velocity"):
+        if k in item:
+            out[k] = ctx.vector(item[k], f"{key}.{k}", 3)
+    if "waypoints" in item:
+        if out:
+            raise ctx.error(f"{key}.waypoints", "give waypoints or velocities, not both")
+        wps = item["waypoints"]
+        if not isinstance(wps, list) or len(wps) < 2:
+            raise ctx.error(f"{key}.waypoints", "must be a list of at least 2 [t, x, y, z]")
+        arr = np.array([ctx.vector(w, f"{key}.waypoints[{i}]", 4) for i, w in enumerate(wps)])
+        if np.any(np.diff(arr[:, 0]) <= 0):
+            raise ctx.error(f"{key}.waypoints", "times must be strictly increasing")
+        out["waypoints"] = arr
+        out["position"] = arr[0, 1:].copy()
+    return out
 
 
 def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:

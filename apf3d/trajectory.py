@@ -121,6 +121,8 @@ LIMIT_SAFETY_FACTOR = 0.98
 _DUPLICATE_TOLERANCE = 1e-9
 # Spline pieces are checked against their segment at this many interior points.
 _DEVIATION_CHECKS_PER_PIECE = 16
+# ... against this fraction of max_deviation, to cover the maximum between check points.
+_DEVIATION_MARGIN = 0.98
 _MAX_REFINEMENTS = 40
 _MAX_SAMPLES = 10_000_000
 _MIN_GRID_INTERVALS = 8
@@ -197,13 +199,14 @@ class Trajectory:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(c))):
             raise InvalidParameter("breakpoints and coefficients must be finite")
         if x[0] != 0.0:
-            raise InvalidParameter(f"breakpoints must start at 0, got {x[0]!r}")
+            raise InvalidParameter(f"breakpoints must start at 0, got {float(x[0])!r}")
         is_hold = m == 1 and x[1] == 0.0
         if not is_hold and np.any(np.diff(x) <= 0.0):
             bad = int(np.argmax(np.diff(x) <= 0.0))
+            lo, hi = float(x[bad]), float(x[bad + 1])
             raise InvalidParameter(
                 "breakpoints must be strictly increasing, got "
-                f"breakpoints[{bad}]={x[bad]!r} >= breakpoints[{bad + 1}]={x[bad + 1]!r}"
+                f"breakpoints[{bad}]={lo!r} >= breakpoints[{bad + 1}]={hi!r}"
             )
         if is_hold and np.any(c[:-1] != 0.0):
             raise InvalidParameter("a zero-duration trajectory must have constant coefficients")
@@ -330,14 +333,13 @@ class Trajectory:
     def to_dict(self, rate_hz: float = 100.0) -> dict[str, Any]:
         """Samples as plain JSON-serialisable lists.
 
-        ``{"joint_names": [...], "rate_hz": float, "duration": float, "t": [...],
-        "q": [[...], ...], "qd": [[...], ...], "qdd": [[...], ...]}``, rows per sample.
+        ``{"joint_names": [...], "rate_hz": float, "t": [...], "q": [[...], ...],
+        "qd": [[...], ...], "qdd": [[...], ...]}``, one row per sample (see :meth:`sample`).
         """
         t, q, qd, qdd = self.sample(rate_hz)
         return {
             "joint_names": list(self.joint_names),
             "rate_hz": float(rate_hz),
-            "duration": self.duration,
             "t": t.tolist(),
             "q": q.tolist(),
             "qd": qd.tolist(),
@@ -471,7 +473,7 @@ def _check_limits(name: str, limits: Any, nq: int) -> np.ndarray:
     bad = ~np.isfinite(a) | (a <= 0.0)
     if np.any(bad):
         j = int(np.argmax(bad))
-        raise InvalidParameter(f"{name} must be finite and > 0, got {name}[{j}]={a[j]!r}")
+        raise InvalidParameter(f"{name} must be finite and > 0, got {name}[{j}]={float(a[j])!r}")
     return a
 
 
@@ -487,7 +489,7 @@ def _check_path(path: Any) -> np.ndarray:
     finite = np.isfinite(p)
     if not np.all(finite):
         i, j = (int(v) for v in np.argwhere(~finite)[0])
-        raise InvalidParameter(f"path must be finite, got path[{i}, {j}]={p[i, j]!r}")
+        raise InvalidParameter(f"path must be finite, got path[{i}, {j}]={float(p[i, j])!r}")
     return p
 
 
@@ -540,7 +542,7 @@ def _fit_spline(waypoints: np.ndarray, max_deviation: float) -> tuple[np.ndarray
         ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))])
         spline = CubicSpline(ss, wp, bc_type="not-a-knot")
         dev = _piece_deviation(spline, ss, wp, _DEVIATION_CHECKS_PER_PIECE)
-        bad = np.flatnonzero(dev > max_deviation)
+        bad = np.flatnonzero(dev > _DEVIATION_MARGIN * max_deviation)
         if bad.size == 0:
             return ss, wp
         mids = 0.5 * (wp[bad] + wp[bad + 1])
@@ -598,7 +600,7 @@ def _compose(
     if np.any(mean_speed <= 0.0):
         i = int(np.argmax(mean_speed <= 0.0))
         raise TimeParameterizationError(
-            f"toppra returned zero path speed on grid interval {i} (s={grid[i]!r}); "
+            f"toppra returned zero path speed on grid interval {i} (s={float(grid[i])!r}); "
             "the path is degenerate there"
         )
     dt = 2.0 * ds / mean_speed
@@ -621,7 +623,9 @@ def _compose(
     return breakpoints, coefficients
 
 
-def _solve_toppra(toppra: Any, constraints: list[Any], geometric: Any, grid: np.ndarray) -> np.ndarray:
+def _solve_toppra(
+    toppra: Any, constraints: list[Any], geometric: Any, grid: np.ndarray
+) -> np.ndarray:
     """Squared path speeds at ``grid`` of the rest-to-rest time-optimal parameterization."""
     instance = toppra.algorithm.TOPPRA(
         constraints,
@@ -765,12 +769,14 @@ def time_parameterize(
         ),
     ]
     grid = _gridpoints(ss, geometric.cspl.c, step, _TURN_STEP)
-    for _ in range(_MAX_GRID_REFINEMENTS + 1):
+    for attempt in range(_MAX_GRID_REFINEMENTS + 1):
         xs = _solve_toppra(toppra, constraints, geometric, grid)
         breakpoints, coefficients = _compose(geometric.cspl.c, ss, grid, xs)
+        # TOPP-RA holds the limits at grid points; check between them and refine where the
+        # motion comes close to the requested (not the safety-reduced) limits.
         ratio = _interval_limit_ratio(breakpoints, coefficients, v_req, a_req)
         bad = np.flatnonzero(ratio > _REFINE_ABOVE)
-        if bad.size == 0:
+        if bad.size == 0 or attempt == _MAX_GRID_REFINEMENTS:
             break
         grid = np.insert(grid, bad + 1, 0.5 * (grid[bad] + grid[bad + 1]))
     worst = float(ratio.max())

@@ -36,6 +36,7 @@ class CollisionChecker:
         self.geom_model = pin.GeometryModel(robot.collision_model)
         n_robot = len(robot.collision_model.geometryObjects)
         self._labels = list(robot.link_names)
+        self._moving = [(n_robot + k, o) for k, o in enumerate(obstacles) if o.is_moving]
         for obs in obstacles:
             self.geom_model.addGeometryObject(
                 pin.GeometryObject(f"obstacle:{obs.name}", 0, 0, obs.placement, obs.geometry()))
@@ -51,6 +52,17 @@ class CollisionChecker:
                 self._is_self.append(True)
         self.geom_data = pin.GeometryData(self.geom_model)
 
+    @property
+    def has_moving_obstacles(self) -> bool:
+        """True when some obstacle moves."""
+        return bool(self._moving)
+
+    def set_time(self, t: float) -> None:
+        """Place the moving obstacles at time ``t`` (s)."""
+        objs = self.geom_model.geometryObjects
+        for g, obs in self._moving:
+            objs[g].placement = obs.placement_at(t)
+
     def first_collision(self, q: np.ndarray) -> tuple[str, str, bool] | None:
         """(link, other, is_self) of the first colliding pair at ``q``, or None."""
         if not self.geom_model.collisionPairs:
@@ -65,11 +77,21 @@ class CollisionChecker:
                 return self._labels[cp.first], self._labels[cp.second], self._is_self[k]
         return None  # pragma: no cover - computeCollisions said there was one
 
-    def check_path(self, path: np.ndarray, resolution: float = RESOLUTION) -> Validation:
-        """Check ``path`` densely: at most ``resolution`` (rad) per joint between checks."""
+    def check_path(self, path: np.ndarray, resolution: float = RESOLUTION,
+                   t: np.ndarray | None = None) -> Validation:
+        """Check ``path`` densely: at most ``resolution`` (rad) per joint between checks.
+
+        With moving obstacles, ``t`` (s, one per row) gives the time of each row; between rows
+        time is interpolated like the configuration.
+        """
         checks = 0
-        for step, q in _dense(path, resolution):
+        times = None if t is None or not self._moving else np.asarray(t, dtype=float)
+        for step, q, frac in _dense(path, resolution):
             checks += 1
+            if times is not None:
+                t_here = times[step] if step == 0 else \
+                    times[step - 1] + frac * (times[step] - times[step - 1])
+                self.set_time(float(t_here))
             hit = self.first_collision(q)
             if hit is not None:
                 link, other, is_self = hit
@@ -79,17 +101,17 @@ class CollisionChecker:
 
 def _dense(path: np.ndarray, resolution: float):
     """Yield (row index, configuration) along the path, interpolated at ``resolution``."""
-    yield 0, path[0]
+    yield 0, path[0], 0.0
     for i in range(1, len(path)):
         delta = path[i] - path[i - 1]
         n = max(1, int(np.ceil(np.max(np.abs(delta)) / resolution - 1e-9)))
         for k in range(1, n + 1):
-            yield i, path[i - 1] + delta * (k / n)
+            yield i, path[i - 1] + delta * (k / n), k / n
 
 
 def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obstacle],
                   path: np.ndarray, resolution: float = RESOLUTION,
-                  self_collision: bool = True) -> Validation:
+                  self_collision: bool = True, t: np.ndarray | None = None) -> Validation:
     """Check a joint path for collisions on the exact geometry.
 
     Args:
@@ -98,6 +120,7 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
         path: (N, nq) configurations (rad).
         resolution: maximum joint motion (rad) between two checks.
         self_collision: also check self-collisions.
+        t: (N,) time (s) of each row; required when an obstacle moves.
 
     Returns:
         A :class:`~apf3d.result.Validation` naming the first collision (row, link, obstacle).
@@ -110,17 +133,27 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
     if resolution <= 0:
         raise InvalidParameter(f"resolution must be positive, got {resolution}")
     obstacles = scene.obstacles if isinstance(scene, Scene) else tuple(scene)
-    return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution)
+    if any(o.is_moving for o in obstacles):
+        if t is None:
+            raise InvalidParameter("the scene has moving obstacles: give the row times t")
+        t = np.asarray(t, dtype=float)
+        if t.shape != (len(path),) or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+            raise DimensionMismatch(f"t must be {len(path)} non-decreasing finite times, "
+                                    f"got shape {t.shape}")
+    return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution, t)
 
 
 def check_endpoints(scene: Scene) -> None:
-    """Raise :class:`StartInCollision` if the start or a joint goal collides."""
+    """Raise :class:`StartInCollision` if the start (at t = 0) or a joint goal (against the
+    static obstacles: when the arm gets there, moving ones may be elsewhere) collides."""
     checker = CollisionChecker(scene.robot, scene.obstacles)
-    items = [("start", scene.start)]
+    checker.set_time(0.0)
+    items = [("start", scene.start, checker)]
     if scene.goal.q is not None:
-        items.append(("goal.q", scene.goal.q))
-    for key, q in items:
-        hit = checker.first_collision(q)
+        static = CollisionChecker(scene.robot, [o for o in scene.obstacles if not o.is_moving])
+        items.append(("goal.q", scene.goal.q, static))
+    for key, q, check in items:
+        hit = check.first_collision(q)
         if hit is not None:
             link, other, is_self = hit
             kind = "link" if is_self else "obstacle"

@@ -131,14 +131,14 @@ def test_run_task_reports_bad_options_as_invalid(files: list[Path]) -> None:
     result = bench.run_task(task)
     assert result["status"] == "INVALID" and result["name"] == "side_step[0]"
     assert "unknown planner option 'max_iteration'" in result["error"]
-    (task,) = bench.list_tasks(files[1:], options={"max_iterations": 1, "goal_connect": False})
+    (task,) = bench.list_tasks(files[1:], options={"max_step": -0.5})
     result = bench.run_task(task)
-    assert result["status"] == "MAX_ITERATIONS" and result["success"] is False
-    assert result["iterations"] == 1 and result["path"][0] == START
+    assert result["status"] == "INVALID" and result["success"] is False
+    assert "max_step must be positive, got -0.5" in result["error"]
 
 
-@pytest.mark.xfail(reason="bench.py run_task (line 71) catches only Apf3dError, and scene.py "
-                   "_problem (line 470) raises a bare TypeError for a non-object 'planner': the "
+@pytest.mark.xfail(reason="bench.py run_task (line ~71) catches only Apf3dError, and scene.py "
+                   "_problem (line ~517) raises a bare TypeError for a non-object 'planner': the "
                    "whole benchmark (and `apf3d bench`) crashes instead of reporting INVALID",
                    strict=True, raises=TypeError)
 def test_run_task_never_raises_for_a_bad_problem(tmp_path: Path) -> None:

@@ -1,8 +1,10 @@
-"""Render a recorded replay in headless Chromium and check the pictures.
+"""Render recorded replays in headless Chromium and check the pictures.
 
-Skipped when no Chromium is installed, unless the ``CI`` environment variable is set (then
-a missing browser is a failure). All http(s) traffic goes to an unreachable proxy, so the
-page can only render if it is truly self-contained.
+Two kinds of replays: those of real planning results (``record_html(plan(scene), scene, path)``
+for the Panda and the UR5 scenes), paused at two times, and a synthetic slow Panda motion that
+checks the autoplay. Skipped when no Chromium is installed, unless the ``CI`` environment
+variable is set (then a missing browser is a failure). All http(s) traffic goes to an
+unreachable proxy, so the pages can only render if they are truly self-contained.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from apf3d import load_scene, plan
 from apf3d import visualization as viz
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
 WIDTH, HEIGHT = 1024, 768
 DURATION = 60.0
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+RESULT_SCENES = ("panda_table", "ur5_pole")
 
 
 @pytest.fixture(scope="module")
@@ -138,3 +143,52 @@ def test_replay_renders_and_animates(browser, replay, tmp_path):
     assert changed.mean() > 0.01, "the robot does not move between t=0 and the end"
     changed = np.abs(images["early"] - images["late"]).max(axis=2) > 0.05
     assert changed.mean() > 0.01, "autoplay shows the same picture at two virtual times"
+
+
+# --------------------------------------------------------------------------- planned results
+
+
+def robot_pixels(img: np.ndarray, skip_top: int = 30) -> np.ndarray:
+    """Bright, unsaturated pixels: the robots' white/grey meshes (the obstacles are a darker
+    grey, the background a saturated blue gradient)."""
+    body = img[skip_top:]
+    return (body.min(axis=2) > 0.7) & (np.ptp(body, axis=2) < 0.12)
+
+
+@pytest.fixture(scope="module")
+def result_shots(browser, tmp_path_factory) -> dict[str, dict[str, np.ndarray]]:
+    """For each scene: plan it, record its replay with ``record_html`` (defaults) and take
+    screenshots paused at the start and at the end of the motion."""
+    tmp = tmp_path_factory.mktemp("results")
+    jobs: dict[str, tuple[str, int]] = {}
+    for name in RESULT_SCENES:
+        scene = load_scene(SCENES / f"{name}.toml")
+        result = plan(scene)
+        assert result.success, name
+        html = viz.record_html(result, scene, tmp / f"{name}.html")
+        duration = (len(result.path) - 1) / viz.DEFAULT_FPS
+        url = html.resolve().as_uri()
+        jobs[f"{name}-start"] = (f"{url}#t=0&controls=0", 1000)
+        jobs[f"{name}-end"] = (f"{url}#t={duration:.3f}&controls=0", 1000)
+    images = screenshots(browser, tmp, jobs)
+    return {name: {"start": images[f"{name}-start"], "end": images[f"{name}-end"]}
+            for name in RESULT_SCENES}
+
+
+@pytest.mark.parametrize("name", RESULT_SCENES)
+def test_planned_replay_shows_the_robot_moving(result_shots, name):
+    shots = result_shots[name]
+    for when, img in shots.items():
+        assert img.shape[:2] == (HEIGHT, WIDTH)
+        scene_share = foreground_mask(img).mean()
+        assert scene_share > 0.05, f"{name} {when}: only {scene_share:.1%} of the pixels differ " \
+                                   "from the background"
+        robot = robot_pixels(img)
+        assert robot.mean() > 0.004, f"{name} {when}: the robot covers {robot.mean():.2%}"
+        rows, cols = np.nonzero(robot)
+        span = (np.percentile(rows, 98) - np.percentile(rows, 2)) / HEIGHT
+        assert span > 0.1, f"{name} {when}: the robot spans {span:.0%} of the height"
+    changed = np.abs(shots["start"] - shots["end"]).max(axis=2) > 0.05
+    assert changed.mean() > 0.015, f"{name}: start and end differ in {changed.mean():.1%}"
+    rows, _ = np.nonzero(changed)
+    assert np.ptp(rows) / HEIGHT > 0.1, f"{name}: only a speck changed"

@@ -63,10 +63,27 @@ def test_vanishing_moment_is_stuck(planar3):
                      radius=0.1),)
     scene = Scene(name="trap", robot=planar3, start=np.zeros(3),
                   goal=Goal(position=np.array([3.0, 0.0, 0.0])), obstacles=ball)
-    result = plan(scene)
+    result = plan(scene, {"escapes": []})
     assert result.status is PlanStatus.STUCK
     assert not result.success
     assert result.goal_distance[-1] == pytest.approx(0.5, abs=1e-6)
+    assert result.events == ()
+
+
+def test_escapes_are_recorded_and_bounded(planar3):
+    """An unreachable goal: every escape is tried, recorded, and the run still ends STUCK."""
+    ball = (Obstacle(name="ball", type="sphere", position=np.array([0.0, 1.5, 0.0]),
+                     radius=0.1),)
+    scene = Scene(name="trap", robot=planar3, start=np.zeros(3),
+                  goal=Goal(position=np.array([3.0, 0.0, 0.0])), obstacles=ball)
+    result = plan(scene, {"max_escapes": 3})
+    assert result.status is PlanStatus.STUCK
+    assert [e.strategy for e in result.events] == ["virtual_target", "virtual_obstacle",
+                                                   "random_walk"]
+    for event in result.events:
+        assert event.kind in ("moment", "no_progress", "oscillation")
+        assert event.q.shape == (3,) and event.goal_distance >= 0.5 - 1e-6
+    assert validate_path(planar3, scene, result.path).valid
 
 
 def test_same_input_same_path():

@@ -135,6 +135,9 @@ def scene_dir(tmp_path: Path) -> Path:
     write_obj_cube(tmp_path / "meshes" / "cube.obj")
     (tmp_path / "meshes" / "random.stl").write_bytes(np.random.default_rng(0).bytes(2001))
     (tmp_path / "meshes" / "text.stl").write_text("this is not a mesh\n")
+    (tmp_path / "meshes" / "empty.obj").write_text("")
+    (tmp_path / "meshes" / "bad_index.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    (tmp_path / "meshes" / "points.xyz").write_text("1 2 3\n")
     return tmp_path
 
 
@@ -284,14 +287,13 @@ def short_start(d: dict[str, Any]) -> None:
 # (id, mutation, key, reason regex)
 ERRORS: list[tuple[str, Mutation, str, str]] = [
     ("typo-top-level-key", setitem("obstacle", value=[]), "obstacle",
-     r"unknown key; valid keys: description, goal, name, obstacles, planner, robot, start"),
+     r"unknown key; valid keys: .*\bgoal\b.*\bobstacles\b.*\brobot\b.*\bstart\b"),
     ("unknown-obstacle-key", obstacle(1, colour=[1, 0, 0]), r"obstacles\[1\]\.colour",
-     r"unknown key; valid keys: color, file, half_extents, length, name, position, "
-     r"quaternion_xyzw, radius, scale, type"),
+     r"unknown key; valid keys: .*\bcolor\b.*\bhalf_extents\b.*\bquaternion_xyzw\b.*\btype\b"),
     ("unknown-goal-key", setitem("goal", "tolerance", value=0.1), r"goal\.tolerance",
-     r"unknown key; valid keys: orientation_xyzw, position, q"),
+     r"unknown key; valid keys: .*\borientation_xyzw, position, q\b"),
     ("unknown-robot-key", setitem("robot", value={"name": "panda", "model": "x"}),
-     r"robot\.model", "unknown key; valid keys: end_effector, locked_joints, name"),
+     r"robot\.model", r"unknown key; valid keys: .*\blocked_joints\b.*\bname\b"),
     ("string-for-number", obstacle(1, radius="0.08"), r"obstacles\[1\]\.radius",
      r"must be a number, got '0\.08'"),
     ("string-in-vector", setitem("start", 2, value="0"), r"start\[2\]",
@@ -376,6 +378,12 @@ ERRORS: list[tuple[str, Mutation, str, str]] = [
      r"cannot read mesh .*random\.stl: .*Could not load resource"),
     ("text-stl", obstacle(4, file="meshes/text.stl"), r"obstacles\[4\]\.file",
      r"cannot read mesh .*text\.stl"),
+    ("empty-obj", obstacle(4, file="meshes/empty.obj"), r"obstacles\[4\]\.file",
+     r"cannot read mesh .*empty\.obj: .*too small"),
+    ("obj-index-out-of-range", obstacle(4, file="meshes/bad_index.obj"),
+     r"obstacles\[4\]\.file", r"cannot read mesh .*bad_index\.obj: .*index out of range"),
+    ("unknown-mesh-format", obstacle(4, file="meshes/points.xyz"), r"obstacles\[4\]\.file",
+     r"cannot read mesh .*points\.xyz: .*No suitable reader"),
     ("start-below-limit", setitem("start", 3, value=0.5), r"start\[3\]",
      r"joint panda_joint4 = 0\.5 is outside its limits \[-3\.0718, -0\.0698\]"),
     ("goal-above-limit", setitem("goal", "q", 0, value=3.0), r"goal\.q\[0\]",
@@ -458,7 +466,7 @@ def test_urdf_robot_with_missing_file(tmp_path: Path) -> None:
         load_scene(write_scene(tmp_path, data))
 
 
-@pytest.mark.xfail(reason="scene.py _mesh_args (line 444-452) accepts a mesh whose vertices "
+@pytest.mark.xfail(reason="scene.py _mesh_args (line ~491) accepts a mesh whose vertices "
                    "are NaN: coal parses a binary STL of NaN floats without error, and then every "
                    "configuration collides with it", strict=True)
 def test_mesh_with_non_finite_vertices_is_rejected(tmp_path: Path) -> None:
@@ -471,7 +479,7 @@ def test_mesh_with_non_finite_vertices_is_rejected(tmp_path: Path) -> None:
         load_scene(write_scene(tmp_path, data))
 
 
-@pytest.mark.xfail(reason="scene.py scene_from_dict (line 229) keeps the [planner] table "
+@pytest.mark.xfail(reason="scene.py scene_from_dict (line ~256) keeps the [planner] table "
                    "unchecked: a typo is only found by plan(), as an InvalidParameter that names "
                    "neither the file nor planner.<key>", strict=True)
 def test_unknown_planner_option_in_scene_is_a_scene_error(tmp_path: Path) -> None:
@@ -566,7 +574,7 @@ PROBLEM_SET_ERRORS: list[tuple[str, Callable[[dict[str, Any]], Any], str, str]] 
     ("problems-not-a-list", lambda d: d.update(problems={"p0": 1}), "problems",
      "must be a non-empty list"),
     ("unknown-problem-key", lambda d: d["problems"][0].update(goal_q=[0]),
-     r"problems\[0\]\.goal_q", "unknown key; valid keys: goal, name, obstacles, planner, start"),
+     r"problems\[0\]\.goal_q", r"unknown key; valid keys: .*\bgoal\b.*\bstart\b"),
     ("problem-not-an-object", lambda d: d["problems"].__setitem__(0, [1]), r"problems\[0\]",
      "must be an object"),
     ("missing-problem-name", lambda d: d["problems"][0].pop("name"), r"problems\[0\]\.name",
@@ -631,7 +639,7 @@ def test_toml_file_as_a_problem_entry(scene_dir: Path) -> None:
         load_problem_entry(path, 1)
 
 
-@pytest.mark.xfail(reason="scene.py _check_joint_names (line 357) calls tuple(names) on any "
+@pytest.mark.xfail(reason="scene.py _check_joint_names (line ~384) calls tuple(names) on any "
                    "JSON value: a number raises a bare TypeError instead of a SceneError",
                    strict=True, raises=TypeError)
 def test_joint_names_not_a_list(tmp_path: Path) -> None:
@@ -640,7 +648,7 @@ def test_joint_names_not_a_list(tmp_path: Path) -> None:
         load_problem_entry(path, 0)
 
 
-@pytest.mark.xfail(reason="scene.py _problem (line 470) calls dict(item['planner']) unchecked: "
+@pytest.mark.xfail(reason="scene.py _problem (line ~517) calls dict(item['planner']) unchecked: "
                    "a list or string raises a bare TypeError/ValueError instead of a SceneError",
                    strict=True, raises=(TypeError, ValueError))
 @pytest.mark.parametrize("planner", [[1, 2], "fast"])

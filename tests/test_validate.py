@@ -141,7 +141,7 @@ def test_non_positive_resolution(wall_scene: Scene, resolution: float) -> None:
         validate_path(wall_scene.robot, wall_scene, path, resolution=resolution)
 
 
-@pytest.mark.xfail(reason="validate.py validate_path (line 110) tests `resolution <= 0`, which "
+@pytest.mark.xfail(reason="validate.py validate_path (line ~133) tests `resolution <= 0`, which "
                    "is False for NaN: _dense then fails in int(np.ceil(nan)) with a bare "
                    "ValueError 'cannot convert float NaN to integer'", strict=True,
                    raises=ValueError)
