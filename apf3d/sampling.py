@@ -17,7 +17,8 @@ first solution, so the same seed gives the same path whenever the problem is sol
 ``max_iterations``) before ``time_limit``; only a run cut by the wall-clock limit depends on timing.
 Give ``max_iterations`` (and a generous ``time_limit``) for a result that never depends on timing.
 
-OMPL (``pip install ompl``, the ``apf3d[ompl]`` extra) is imported on first use.
+Both handle static obstacles only (a moving obstacle raises InvalidParameter). OMPL
+(``pip install ompl``, the ``apf3d[ompl]`` extra) is imported on first use.
 """
 
 from __future__ import annotations
@@ -149,8 +150,8 @@ def shortcut(
         The shortened (M, nq) path, ``M <= N``.
 
     Raises:
-        InvalidParameter: bad arguments, or ``path`` itself is not collision-free (the shortcut
-            cannot make it valid).
+        InvalidParameter: bad arguments, a moving obstacle, or ``path`` itself is not
+            collision-free (the shortcut cannot make it valid).
     """
     path = _check_path(robot, path)
     if resolution <= 0 or not np.isfinite(resolution):
@@ -158,8 +159,11 @@ def shortcut(
     if isinstance(iterations, bool) or not isinstance(iterations, int | np.integer) \
             or iterations < 0:
         raise InvalidParameter(f"iterations must be an integer >= 0, got {iterations!r}")
+    obs = obstacles.obstacles if isinstance(obstacles, Scene) else tuple(obstacles)
+    if any(o.is_moving for o in obs) or (checker is not None and checker.has_moving_obstacles):
+        raise InvalidParameter("shortcut handles static obstacles only (a moving obstacle "
+                               "makes a segment's validity depend on time)")
     if checker is None:
-        obs = obstacles.obstacles if isinstance(obstacles, Scene) else tuple(obstacles)
         checker = CollisionChecker(robot, obs)
     rows = _drop_duplicates(path)
     rows = _random_shortcuts(checker, rows, np.random.default_rng(seed), int(iterations),
@@ -334,12 +338,15 @@ def plan_rrtconnect(
         ``|q - q_goal|_inf`` (rad), ``iterations`` counts RRTConnect iterations.
 
     Raises:
-        InvalidParameter: a position goal, or bad arguments.
+        InvalidParameter: a position goal, a moving obstacle, or bad arguments.
         StartInCollision: the start or the goal collides.
     """
     if scene.goal.q is None:
         raise InvalidParameter("plan_rrtconnect supports joint goals only (goal.q), "
                                "not position goals")
+    if any(o.is_moving for o in scene.obstacles):
+        raise InvalidParameter("plan_rrtconnect plans among static obstacles only; "
+                               f"{', '.join(o.name for o in scene.obstacles if o.is_moving)} move")
     _check_options(time_limit, seed, resolution, max_iterations)
     robot = scene.robot
     start = robot.check_configuration(scene.start, "start")

@@ -26,34 +26,45 @@ Why toppra and not ruckig
 -------------------------
 `toppra <https://github.com/hungpham2511/toppra>`_ (TOPP-RA, Pham & Pham 2018) solves the
 problem we have: follow a *given* geometric path in minimum time subject to joint velocity and
-acceleration limits. It is mature, fast (a few linear programs per grid point) and returns a
-parameterization ``s(t)`` of our own spline, so the motion never leaves the validated path.
-`ruckig <https://github.com/pantor/ruckig>`_ is an online trajectory generator: it computes
-time-optimal *jerk-limited* motions from a state to a target state (the community version
-handles no intermediate waypoints; its waypoint mode is in Ruckig Pro, and even there it does not
-follow the straight segments between waypoints). A ruckig motion through the APF waypoints
-would be smoother (bounded jerk) but would deviate from the polyline between waypoints by an
-amount that is not bounded a priori, which defeats the collision check done on the polyline.
-Ruckig is the right tool downstream, e.g. to stream this trajectory to a controller that needs
-bounded jerk, or for point-to-point motions in free space.
+acceleration limits. It is mature, fast (two linear programs per grid point, no tuning) and it
+returns a parameterization ``s(t)`` of our own spline, so the motion never leaves the validated
+path. `ruckig <https://github.com/pantor/ruckig>`_ is an online trajectory generator: it
+computes time-optimal *jerk-limited* motions from one state to a target state. It does not
+follow a path: between two waypoints its motion is straight only with phase synchronization,
+and in the community version (checked with ruckig 0.19.4) intermediate waypoints are computed
+by a remote cloud API (Ruckig Pro does them locally), which an offline planner cannot use. The
+only deviation-free use of ruckig is stop-and-go, waypoint to waypoint; on random 7-DoF paths
+of 300 steps of 0.02 rad (Panda limits) that takes 21.2 s (wiggly path) and 19.9 s (smooth
+path) against 14.0 s and 4.9 s with TOPP-RA. Ruckig is the right tool downstream: to stream this
+trajectory to a controller that needs bounded jerk, or for point-to-point motions in free space.
 
 How the timing is represented
 -----------------------------
 TOPP-RA returns the squared path speed ``x_i = sd(s_i)**2`` on a grid of path positions that
 contains every spline knot. Between two grid points ``x`` is linear in ``s``, i.e. the path
-acceleration ``sdd`` is constant ("constant-acceleration" parametrizer), so ``s(t)`` is a
-quadratic in time on each interval and ``q(t) = q(s(t))`` is an exact polynomial of degree 6.
+acceleration ``sdd`` is constant (toppra's "constant-acceleration" parametrizer), so ``s(t)`` is
+a quadratic in time on each interval and ``q(t) = q(s(t))`` is exactly a polynomial of degree 6.
 :class:`Trajectory` stores that piecewise polynomial (``scipy.interpolate.PPoly`` layout); its
-derivatives give ``qd`` and ``qdd`` exactly. The acceleration is piecewise continuous (it jumps
-at grid points, as time-optimal motions are bang-bang); the jerk is not limited.
+derivatives give ``qd`` and ``qdd`` exactly, and every sample lies on the spline. (toppra's
+default output, a cubic spline in time through the grid points, is C2 but reaches 1.3-1.4 x
+the acceleration limits on the 300-step test paths.) The acceleration is piecewise continuous:
+it jumps at grid points, as time-optimal motions are bang-bang. Jerk is not limited; a robot
+that needs bounded jerk (libfranka's motion generators reject acceleration jumps beyond the
+Panda's jerk limits) must get the samples through a jerk-limiting filter (e.g. ruckig in
+tracking mode), or be planned with a lower ``acceleration_scale``.
 
 Limits and the safety margin
 ----------------------------
-TOPP-RA enforces the limits at the grid points only; between them the true ``qd`` and ``qdd``
-can slightly exceed them. The path is planned with :data:`LIMIT_SAFETY_FACTOR` (0.98) times the
-(scaled) limits on a grid no coarser than ``grid_step`` (default 0.005 rad of arc length), and
-the sampled result stays within the requested limits (measured: see ``tests/test_trajectory.py``,
-which checks finite differences of samples at 100-1000 Hz).
+TOPP-RA enforces the limits at the grid points only; between them ``qd`` and ``qdd`` can exceed
+them: with a 0.005 rad grid, by up to 48 % in acceleration on the wiggly test paths, because the
+curvature ``q''`` changes fast near sharp corners. Two guards: the path is planned with
+:data:`LIMIT_SAFETY_FACTOR` (0.98) times the (scaled) limits on a grid that is finer where the
+path turns (each interval turns the tangent by at most ~0.05 rad and is at most ``grid_step``
+long); then the exact motion is checked at 10 points of every time interval, each interval
+above 0.99 x the requested limits is split and the problem solved again (usually zero or one
+extra solve). The returned motion stays within the requested limits (measured max ratio 0.99,
+also with finite differences of samples at 100-1000 Hz; a :class:`TimeParameterizationError`
+is raised if it cannot be brought within 1.001 x). The price of the margin is ~1 % of duration.
 
 Acceleration limits
 -------------------
@@ -101,9 +112,12 @@ __all__ = [
 #:   conservatively". We assume 3.0 rad/s^2 per joint, more conservative still (about 1 s to
 #:   reach the UR5's 3.15 rad/s URDF velocity limit), so that a payload does not make the
 #:   planned motion torque-infeasible. Raise it if your application is validated for more.
+#: * ``"planar3"``: the paper's simulated planar arm has no physical limits; 5.0 rad/s^2 is an
+#:   arbitrary value in the range of the others (its URDF-style velocity limit is 2.0 rad/s).
 DEFAULT_ACCELERATION_LIMITS: dict[str, tuple[float, ...]] = {
     "panda": (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0),
     "ur5": (3.0, 3.0, 3.0, 3.0, 3.0, 3.0),
+    "planar3": (5.0, 5.0, 5.0),
 }
 
 #: Default bound (rad, Euclidean joint-space distance) between the interpolating spline and
@@ -133,6 +147,9 @@ _LIMIT_CHECKS_PER_INTERVAL = 8
 _REFINE_ABOVE = 0.99
 _MAX_GRID_REFINEMENTS = 8
 _LIMIT_RTOL = 1e-3
+# A Trajectory's velocity at t = 0 and t = duration must be below this (rad/s) before it is
+# set to exactly 0.
+_REST_TOLERANCE = 1e-8
 
 
 class TimeParameterizationError(Apf3dError, RuntimeError):
@@ -214,6 +231,15 @@ class Trajectory:
         ddc = _derivative_coefficients(dc)
         dc.setflags(write=False)
         ddc.setflags(write=False)
+        if not is_hold:
+            tau_end = x[-1] - x[-2]
+            qd_start = dc[-1, 0]
+            qd_end = np.polyval(dc[:, -1, :], tau_end) if dc.shape[0] > 1 else dc[0, -1]
+            worst = float(max(np.abs(qd_start).max(), np.abs(qd_end).max()))
+            if worst > _REST_TOLERANCE:
+                raise InvalidParameter(
+                    f"a Trajectory must start and end at rest, got |qd| = {worst!r} rad/s at an end"
+                )
         object.__setattr__(self, "joint_names", names)
         object.__setattr__(self, "breakpoints", x)
         object.__setattr__(self, "coefficients", c)
@@ -315,11 +341,12 @@ class Trajectory:
         n = int(math.floor(duration * rate))
         t = np.arange(n + 1, dtype=float) / rate
         t = t[t <= duration]
-        if duration - t[-1] <= min(1e-6, 0.25 / rate):
-            if t.shape[0] > 1:
+        gap = duration - t[-1]
+        if gap > 0.0:
+            if gap <= min(1e-6, 0.25 / rate) and t.shape[0] > 1:
                 t[-1] = duration
-        else:
-            t = np.append(t, duration)
+            else:
+                t = np.append(t, duration)
         return t
 
     def sample(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

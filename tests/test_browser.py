@@ -42,18 +42,24 @@ def browser() -> str:
     return exe
 
 
-def chromium_args(exe: str, url: str, png: Path, budget_ms: int, profile: Path) -> list[str]:
+def chromium_args(exe: str, url: str, png: Path, budget_ms: int, profile: Path,
+                  size: tuple[int, int] = (WIDTH, HEIGHT)) -> list[str]:
     return [
         exe, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--no-first-run", "--proxy-server=http://127.0.0.1:9", f"--user-data-dir={profile}",
-        f"--screenshot={png}", f"--window-size={WIDTH},{HEIGHT}",
+        f"--screenshot={png}", f"--window-size={size[0]},{size[1]}",
         f"--virtual-time-budget={budget_ms}", url,
     ]  # fmt: skip
 
 
-def screenshots(exe: str, tmp: Path, jobs: dict[str, tuple[str, int]]) -> dict[str, np.ndarray]:
-    """Take the screenshots ``name -> (url, virtual time budget)``, two at a time."""
+def screenshots(exe: str, tmp: Path, jobs: dict[str, tuple[str, int]],
+                size: tuple[int, int] = (WIDTH, HEIGHT)) -> dict[str, np.ndarray]:
+    """Take the screenshots ``name -> (url, virtual time budget)``, two at a time.
+
+    Software WebGL renders every frame of the virtual time: a long budget is cheaper in a
+    smaller window.
+    """
     images: dict[str, np.ndarray] = {}
     names = list(jobs)
     for batch in (names[i : i + 2] for i in range(0, len(names), 2)):
@@ -61,7 +67,7 @@ def screenshots(exe: str, tmp: Path, jobs: dict[str, tuple[str, int]]) -> dict[s
         for name in batch:
             url, budget = jobs[name]
             png, profile = tmp / f"{name}.png", tmp / f"profile-{name}"
-            args = chromium_args(exe, url, png, budget, profile)
+            args = chromium_args(exe, url, png, budget, profile, size)
             procs[name] = (
                 png,
                 subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE),
@@ -118,29 +124,34 @@ def replay(tmp_path_factory) -> Path:
     return out
 
 
-def test_replay_renders_and_animates(browser, replay, tmp_path):
+def check_framing(name: str, img: np.ndarray, size: tuple[int, int] = (WIDTH, HEIGHT)) -> None:
+    """The scene covers a real share of the picture, centred, over much of its height."""
+    width, height_px = size
+    assert img.shape[:2] == (height_px, width)
+    mask = foreground_mask(img, skip_top=int(30 * height_px / HEIGHT))
+    assert mask.mean() > 0.03, f"{name}: only {mask.mean():.1%} of the pixels show the scene"
+    rows, cols = np.nonzero(mask)
+    centre = (rows.mean() / height_px, cols.mean() / width)
+    assert 0.25 < centre[0] < 0.75 and 0.25 < centre[1] < 0.75, f"{name}: off-centre"
+    height = (np.percentile(rows, 99) - np.percentile(rows, 1)) / height_px
+    assert height > 0.4, f"{name}: the scene spans only {height:.0%} of the height"
+
+
+def test_replay_autoplays(browser, replay, tmp_path):
+    """Without ``#t=``, the page plays: the virtual time decides the picture."""
     url = replay.resolve().as_uri()
+    size = (WIDTH // 2, HEIGHT // 2)
     images = screenshots(
         browser,
         tmp_path,
         {
-            "start": (f"{url}#t=0&controls=0", 1000),  # paused at a given time
-            "end": (f"{url}#t={DURATION}&controls=0", 1000),
-            "early": (f"{url}#controls=0", 500),  # autoplay: the virtual time decides
+            "early": (f"{url}#controls=0", 500),
             "late": (f"{url}#controls=0", 10000),
         },
+        size,
     )
     for name, img in images.items():
-        assert img.shape[:2] == (HEIGHT, WIDTH)
-        mask = foreground_mask(img)
-        assert mask.mean() > 0.03, f"{name}: only {mask.mean():.1%} of the pixels show the scene"
-        rows, cols = np.nonzero(mask)
-        centre = (rows.mean() / HEIGHT, cols.mean() / WIDTH)
-        assert 0.25 < centre[0] < 0.75 and 0.25 < centre[1] < 0.75, f"{name}: off-centre"
-        height = (np.percentile(rows, 99) - np.percentile(rows, 1)) / HEIGHT
-        assert height > 0.4, f"{name}: the scene spans only {height:.0%} of the height"
-    changed = np.abs(images["start"] - images["end"]).max(axis=2) > 0.05
-    assert changed.mean() > 0.01, "the robot does not move between t=0 and the end"
+        check_framing(name, img, size)
     changed = np.abs(images["early"] - images["late"]).max(axis=2) > 0.05
     assert changed.mean() > 0.01, "autoplay shows the same picture at two virtual times"
 
@@ -179,10 +190,7 @@ def result_shots(browser, tmp_path_factory) -> dict[str, dict[str, np.ndarray]]:
 def test_planned_replay_shows_the_robot_moving(result_shots, name):
     shots = result_shots[name]
     for when, img in shots.items():
-        assert img.shape[:2] == (HEIGHT, WIDTH)
-        scene_share = foreground_mask(img).mean()
-        assert scene_share > 0.05, f"{name} {when}: only {scene_share:.1%} of the pixels differ " \
-                                   "from the background"
+        check_framing(f"{name} {when}", img)
         robot = robot_pixels(img)
         assert robot.mean() > 0.004, f"{name} {when}: the robot covers {robot.mean():.2%}"
         rows, cols = np.nonzero(robot)

@@ -96,8 +96,25 @@ group_name: panda_arm
 MBM_GOAL = [0.1, 0.2, 0.3, -1.5, 0.5, 1.6, 0.7]
 
 
+SIDE_STEP = f"""name = "side_step"
+start = {START}
+[robot]  # the robot of the problem set: loaded once per process
+name = "panda"
+locked_joints = {{ panda_finger_joint1 = 0.065, panda_finger_joint2 = 0.065 }}
+[goal]
+q = [-0.6, -0.5, 0.3, -2.0, 0.2, 1.9, 0.5]
+[[obstacles]]
+name = "post"
+type = "cylinder"
+position = [0.5, -0.5, 0.5]
+radius = 0.05
+length = 1.0
+"""
+
+
 def write_inputs(root: Path) -> None:
     (root / "tiny.json").write_text(json.dumps(TINY))
+    (root / "side_step.toml").write_text(SIDE_STEP)
     (root / "bad.toml").write_text('name = "x"\nstart = [0.0,\n[goal\n')
     (root / "typo.toml").write_text("obstacle = []\n" + TABLE.read_text())
     (root / "limits.toml").write_text(SCENE_HEAD + "[goal]\nq = [3.5, 0, 0, -2, 0, 2, 0]\n")
@@ -179,8 +196,8 @@ CRASHES: list[tuple[str, list[str], str, str]] = [
 OK_RUNS: dict[str, list[str]] = {
     "plan": ["plan", str(TABLE), "--out", "R.json"],
     "unsolved": ["plan", str(GAP), "--set", "max_iterations=1", "--out", "U.json"],
-    "bench1": ["bench", "tiny.json", str(TABLE), "--out", "B1.json"],
-    "bench2": ["bench", "tiny.json", str(TABLE), "--workers", "2", "--out", "B2.json"],
+    "bench1": ["bench", "tiny.json", "side_step.toml", "--out", "B1.json"],
+    "bench2": ["bench", "tiny.json", "side_step.toml", "--workers", "2", "--out", "B2.json"],
     "profile": ["profile", "--robot", "panda", "--obstacles", "3", "--samples", "5",
                 "--out", "P.json"],
     "import-mbm": ["import-mbm", "mbm", "converted"],
@@ -318,9 +335,9 @@ def test_bench_table_and_json(cli: tuple[Path, dict[str, Run]]) -> None:
     lines = run.stdout.splitlines()
     assert lines[0].split()[:3] == ["planner", "set", "solved"]
     rows = {line.split()[1]: line.split() for line in lines[2:]}
-    assert list(rows) == ["panda_table", "tiny", "all"]
+    assert list(rows) == ["side_step", "tiny", "all"]
     assert rows["tiny"][:5] == ["apf", "tiny", "1/1", "100%", "1"]  # the invalid one apart
-    assert rows["panda_table"][:5] == ["apf", "panda_table", "1/1", "100%", "0"]
+    assert rows["side_step"][:5] == ["apf", "side_step", "1/1", "100%", "0"]
     assert rows["all"][:5] == ["apf", "all", "2/2", "100%", "1"]
     assert "3/3" in run.stderr  # the progress bar
 
@@ -328,20 +345,20 @@ def test_bench_table_and_json(cli: tuple[Path, dict[str, Run]]) -> None:
     assert {"planner", "problems", "summary"} <= set(data)
     assert data["planner"] == "apf"
     problems = data["problems"]
-    assert [p["name"] for p in problems] == ["reach", "tiny[1]", "panda_table"]
+    assert [p["name"] for p in problems] == ["reach", "tiny[1]", "side_step"]
     for p in problems:
         assert {"set", "name", "status", "success", "planning_time_s", "iterations",
                 "path"} <= set(p)
-    reach, too_far, table = problems
+    reach, too_far, side = problems
     assert (reach["set"], reach["status"], reach["success"]) == ("tiny", "REACHED", True)
     assert reach["path"][0] == START and reach["planning_time_s"] > 0
     assert (too_far["set"], too_far["status"], too_far["success"]) == ("tiny", "INVALID", False)
     assert re.search(r"tiny\.json: problems\[1\]\.goal\[0\]: joint panda_joint1 = 3\.5 is "
                      r"outside its limits", too_far["error"])
     assert too_far["path"] == [] and too_far["planning_time_s"] is None
-    assert (table["set"], table["status"]) == ("panda_table", "REACHED")
+    assert (side["set"], side["status"], side["path"][0]) == ("side_step", "REACHED", START)
     summary = data["summary"]
-    assert set(summary) == {"tiny", "panda_table", "all"}
+    assert set(summary) == {"tiny", "side_step", "all"}
     assert (summary["tiny"]["problems"], summary["tiny"]["invalid"],
             summary["tiny"]["solved"], summary["tiny"]["solved_pct"]) == (2, 1, 1, 100.0)
     assert (summary["all"]["problems"], summary["all"]["invalid"]) == (3, 1)

@@ -31,7 +31,7 @@ def test_every_scene_is_solved_and_validated(path):
         assert np.linalg.norm(ee - scene.goal.position) <= PlannerOptions().position_tolerance
     assert result.min_clearance > 0.0
     # independent re-validation, finer than the planner's own
-    assert validate_path(scene.robot, scene, result.path, resolution=0.005).valid
+    assert validate_path(scene.robot, scene, result.path, resolution=0.005, t=result.t).valid
     assert len(result.clearance) == len(result.potential) == len(result.path)
     assert np.all(np.abs(np.diff(result.path, axis=0)) <= 0.02 + 1e-12)
 

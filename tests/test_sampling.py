@@ -205,3 +205,12 @@ def test_path_length():
     path = np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 5.0]])
     assert path_length(path) == pytest.approx(6.0)
     assert path_length(path[:1]) == 0.0
+
+
+def test_moving_obstacles_are_rejected(gap, panda):
+    moving = dataclasses.replace(gap.obstacles[0], velocity=np.array([0.1, 0.0, 0.0]))
+    scene = dataclasses.replace(gap, obstacles=(moving, *gap.obstacles[1:]))
+    with pytest.raises(InvalidParameter, match="static obstacles"):
+        plan_rrtconnect(scene)
+    with pytest.raises(InvalidParameter, match="static obstacles"):
+        shortcut(panda, scene, np.array([panda.q0, panda.q0]))

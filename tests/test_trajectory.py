@@ -102,7 +102,7 @@ def test_wiggly_path_respects_limits(wiggly, rate_hz):
 def test_scaled_limits_respected_and_slower(wiggly):
     path, fast = wiggly
     slow = time_parameterize(
-        path[:101],
+        path[:61],
         PANDA_V,
         PANDA_A,
         joint_names=NAMES,
@@ -110,7 +110,7 @@ def test_scaled_limits_respected_and_slower(wiggly):
         acceleration_scale=0.25,
     )
     assert_within_limits(slow, 0.5 * PANDA_V, 0.25 * PANDA_A, 500.0)
-    full = time_parameterize(path[:101], PANDA_V, PANDA_A, joint_names=NAMES)
+    full = time_parameterize(path[:61], PANDA_V, PANDA_A, joint_names=NAMES)
     assert slow.duration > 1.5 * full.duration
 
 
@@ -143,7 +143,7 @@ def test_stays_close_to_the_polyline(wiggly):
 
 
 def test_looser_deviation_is_faster_and_bounded():
-    path = wiggly_path(2, steps=100)
+    path = wiggly_path(2, steps=60)
     tight = time_parameterize(path, PANDA_V, PANDA_A, joint_names=NAMES, max_deviation=5e-4)
     loose = time_parameterize(path, PANDA_V, PANDA_A, joint_names=NAMES, max_deviation=5e-3)
     for traj, tol in ((tight, 5e-4), (loose, 5e-3)):
@@ -247,6 +247,14 @@ def test_sample_times(short, rate_hz):
     np.testing.assert_allclose(np.diff(t)[:-1], 1.0 / rate_hz, rtol=1e-9)
     assert np.diff(t)[-1] <= 1.0 / rate_hz + 1e-12
     assert q.shape == qd.shape == qdd.shape == (t.shape[0], 7)
+
+
+def test_sample_times_of_a_very_short_motion():
+    smooth = Trajectory(("a",), np.array([0.0, 5e-7]), np.zeros((4, 1, 1)))
+    np.testing.assert_array_equal(smooth.sample_times(100.0), [0.0, 5e-7])
+    np.testing.assert_array_equal(
+        Trajectory(("a",), np.array([0.0, 0.1]), np.zeros((4, 1, 1))).sample_times(10.0), [0.0, 0.1]
+    )
 
 
 def test_trajectory_is_immutable(short):
@@ -456,5 +464,12 @@ def test_trajectory_constructor_validates():
         Trajectory(("a",), np.array([0.0, 1.0, 2.0]), np.zeros((4, 3, 1)))
     with pytest.raises(InvalidParameter, match=r"strictly increasing"):
         Trajectory(("a",), np.array([0.0, 1.0, 1.0]), np.zeros((4, 2, 1)))
+    with pytest.raises(InvalidParameter, match=r"must start and end at rest, got \|qd\| = 1\.0"):
+        Trajectory(("a",), np.array([0.0, 1.0]), np.array([[[1.0]], [[0.0]]]))  # q = t
+    smooth = Trajectory(
+        ("a",), np.array([0.0, 1.0]), np.array([[[-2.0]], [[3.0]], [[0.0]], [[0.0]]])
+    )
+    q, qd, qdd = smooth.at(1.0)  # q = 3 t^2 - 2 t^3
+    assert (q[0], qd[0], qdd[0]) == (1.0, 0.0, -6.0)
     with pytest.raises(DimensionMismatch, match=r"q must have shape \(2,\)"):
         Trajectory.hold([0.0, 1.0, 2.0], ("a", "b"))

@@ -16,7 +16,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import umsgpack
+from conftest import SCENES
 
+from apf3d import load_scene, plan
 from apf3d import visualization as viz
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
 
@@ -373,3 +375,93 @@ def test_local_bridge_listens_on_its_host_only(monkeypatch):
     app = bridge_cls.make_app(fake)
     app.listen(7000)  # what meshcat's bridge calls, without an address
     assert calls == [(7000, "127.0.0.1")]
+
+
+# --------------------------------------------------------------------------- apf3d results
+
+
+@pytest.fixture(scope="module")
+def table_result():
+    scene = load_scene(SCENES / "panda_table.toml")
+    return scene, plan(scene)
+
+
+def clips_of(text: str) -> dict[str, dict]:
+    return {a["path"]: a["clip"] for a in animation(commands(text))["animations"]}
+
+
+def test_record_html_of_a_result(table_result, tmp_path):
+    scene, result = table_result
+    out = viz.record_html(result, scene, tmp_path / "table.html")
+    text = out.read_text()
+    assert "<title>apf3d: panda_table (panda, success)</title>" in text
+    assert out.stat().st_size < 2_000_000
+    cmds = commands(text)
+    objects = {c["path"] for c in cmds if c["type"] == "set_object"}
+    assert {"/meshcat/apf3d/obstacles/table", "/meshcat/apf3d/obstacles/ball"} <= objects
+    assert not any("control_points" in p for p in objects)
+    goal = [c for c in cmds if c["type"] == "set_transform" and c["path"] == "/meshcat/apf3d/goal"]
+    np.testing.assert_allclose(np.reshape(goal[0]["matrix"], (4, 4))[3, :3],
+                               scene.robot.end_effector_position(scene.goal.q), atol=1e-6)
+    times = floats(clips_of(text)["/meshcat/apf3d/ee_marker"]["tracks"][0]["times"])
+    assert times[-1] == pytest.approx((len(result.path) - 1) / viz.DEFAULT_FPS, rel=1e-5)
+
+
+def test_record_html_with_control_points(table_result, tmp_path):
+    scene, result = table_result
+    plain = viz.record_html(result, scene, tmp_path / "plain.html")
+    start = time.perf_counter()
+    out = viz.record_html(result, scene, tmp_path / "cp.html", control_points=True)
+    assert time.perf_counter() - start < 5.0
+    size, extra = out.stat().st_size, out.stat().st_size - plain.stat().st_size
+    assert size < 3_000_000 and 0 < extra < 1_000_000, (size, extra)
+    clips = clips_of(out.read_text())
+    slots = sorted(p for p in clips if p.startswith("/meshcat/apf3d/control_points/"))
+    assert slots and all(p.endswith("/<object>") for p in slots)
+    n = len(result.path)  # short path: every row is a keyframe
+    lengths = np.stack([floats(clips[p]["tracks"][2]["values"]).reshape(n, 3)[:, 1]
+                        for p in slots])
+    visible = np.array([clips[p]["tracks"][4]["values"] for p in slots], dtype=bool)
+    # the shortest visible segment of a row is the row's clearance (inside the influence)
+    shortest = np.where(visible, lengths, np.inf).min(axis=0)
+    close = result.clearance < 0.1
+    assert close.any()
+    np.testing.assert_allclose(shortest[close], result.clearance[close], atol=2e-4)
+
+
+def test_show_scene_position_goal(tmp_path):
+    scene = load_scene(SCENES / "ur5_window.toml")
+    assert scene.goal.q is None
+    out = viz.show_scene(scene, tmp_path / "window.html")
+    text = out.read_text()
+    assert out.stat().st_size < 2_000_000 and "apf3d scene: ur5_window (ur5)" in text
+    cmds = commands(text)
+    objects = {c["path"] for c in cmds if c["type"] == "set_object"}
+    assert "/meshcat/apf3d/trail" not in objects  # no motion, no trail
+    assert {f"/meshcat/apf3d/obstacles/{o.name}" for o in scene.obstacles} <= objects
+    (goal,) = [c for c in cmds
+               if c["type"] == "set_transform" and c["path"] == "/meshcat/apf3d/goal"]
+    np.testing.assert_allclose(np.reshape(goal["matrix"], (4, 4))[3, :3], scene.goal.position)
+    for clip in clips_of(text).values():  # a single pose: the start
+        assert len(floats(clip["tracks"][0]["times"])) == 1
+
+
+def test_show_scene_joint_goal(panda, tmp_path):
+    scene = load_scene(SCENES / "panda_table.toml")
+    out = viz.show_scene(scene, tmp_path / "table.html")
+    text = out.read_text()
+    cmds = commands(text)
+    (goal,) = [c for c in cmds
+               if c["type"] == "set_transform" and c["path"] == "/meshcat/apf3d/goal"]
+    np.testing.assert_allclose(np.reshape(goal["matrix"], (4, 4))[3, :3],
+                               panda.end_effector_position(scene.goal.q), atol=1e-6)
+    clips = clips_of(text)
+    robot = [p for p in clips if p.startswith("/meshcat/apf3d/robot/")]
+    assert len(robot) == scene.robot.collision_model.ngeoms
+    # start, start, goal, goal at t = 0, 1, 2, 3 s: the arm holds, moves, holds
+    hand = next(p for p in robot if "hand" in p)
+    pos = floats(clips[hand]["tracks"][0]["values"]).reshape(-1, 3)
+    np.testing.assert_allclose(floats(clips[hand]["tracks"][0]["times"]), [0, 1, 2, 3])
+    np.testing.assert_allclose(pos[0], pos[1])
+    np.testing.assert_allclose(pos[2], pos[3])
+    assert np.linalg.norm(pos[2] - pos[0]) > 0.1
