@@ -68,7 +68,8 @@ def run_task(task: Task) -> dict[str, Any]:
     try:
         scene = load_problem_entry(task.file, task.index)
         result = plan(scene, dict(task.options) or None)
-    except Apf3dError as exc:
+    except (Apf3dError, ValueError, TypeError) as exc:
+        # invalid input of one problem: reported, never fatal for the whole benchmark
         return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
                 "status": "INVALID", "success": False, "error": str(exc),
                 "planning_time_s": None, "iterations": 0, "path": []}

@@ -84,6 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
     if not args.command:
         build_parser().print_help()
+        sys.stderr.write("apf3d: error: a command is required (plan, bench, profile, ...)\n")
         return EXIT_INVALID
     handlers = {"plan": _plan, "bench": _bench, "profile": _profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show}

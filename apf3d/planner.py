@@ -717,7 +717,7 @@ class _Bidirectional:
         alive = {"fwd": True, "bwd": True}
         while self.iterations < self.opts.max_iterations and any(alive.values()):
             for name, d in (("fwd", self.fwd), ("bwd", self.bwd)):
-                if not alive[name]:
+                if not alive[name] or self.iterations >= self.opts.max_iterations:
                     continue
                 status = d.tick()
                 if status is PlanStatus.REACHED:

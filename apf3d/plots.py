@@ -160,18 +160,21 @@ def _arm_points(scene: Scene, q: np.ndarray) -> np.ndarray:
     return np.array(pts)
 
 
-def _draw_obstacles(ax: Any, scene: Scene, names: set[str] | None = None) -> None:
+def _draw_obstacles(ax: Any, scene: Scene, names: set[str] | None = None,
+                    t: float = 0.0) -> None:
+    """The obstacles' outlines in the xy plane (moving ones at time ``t``)."""
     import matplotlib.patches as patches
 
     for obs in scene.obstacles:
         if names is not None and obs.name not in names:
             continue
-        x, y = obs.position[:2]
+        place = _placement(obs, t)
+        x, y = place.translation[:2]
         if obs.type in ("sphere", "cylinder", "capsule"):
             ax.add_patch(patches.Circle((x, y), obs.radius, color="0.4", alpha=0.8))
         elif obs.type == "box":
             hx, hy = obs.half_extents[:2]
-            rot = obs.placement.rotation
+            rot = place.rotation
             yaw = float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0])))
             ax.add_patch(patches.Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, angle=yaw,
                                            rotation_point="center", color="0.4"))
@@ -262,7 +265,8 @@ def _joint_range(scene: Scene, j: int) -> tuple[float, float]:
 
 
 def cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 120,
-               q_fixed: np.ndarray | None = None, self_collision: bool = True) -> CSpaceMap:
+               q_fixed: np.ndarray | None = None, self_collision: bool = True,
+               t: float = 0.0) -> CSpaceMap:
     """Sample the C-space obstacles over two joints with the exact collision checker.
 
     Args:
@@ -271,6 +275,7 @@ def cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 1
         resolution: cells per joint, over the joint limits ([-pi, pi] for unlimited joints).
         q_fixed: the configuration of the other joints (default ``scene.start``).
         self_collision: also mark self-collisions.
+        t: time (s) at which moving obstacles are placed.
     """
     from apf3d.validate import CollisionChecker
 
@@ -285,6 +290,7 @@ def cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 1
     a = np.linspace(*_joint_range(scene, j0), int(resolution))
     b = np.linspace(*_joint_range(scene, j1), int(resolution))
     checker = CollisionChecker(scene.robot, scene.obstacles, self_collision=self_collision)
+    checker.set_time(float(t))
     grid = np.zeros((len(b), len(a)), dtype=np.int8)
     q = base.copy()
     for i1, v1 in enumerate(b):
@@ -299,7 +305,7 @@ def cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 1
 
 def plot_cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 120,
                     out: str | os.PathLike[str] | None = None, result: PlanResult | None = None,
-                    *, cmap: CSpaceMap | None = None) -> Any:
+                    *, cmap: CSpaceMap | None = None, t: float = 0.0) -> Any:
     """The paper's Fig. 1 and 5: C-space obstacles over two joints, the path overlaid.
 
     The other joints are held at their start values; a planned path (``result``) is drawn as
@@ -313,12 +319,14 @@ def plot_cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: in
         resolution: cells per joint (see :func:`cspace_map`).
         out: PNG file to write.
         result: a planning result to overlay.
-        cmap: a precomputed :func:`cspace_map` (then ``joints`` and ``resolution`` are unused).
+        cmap: a precomputed :func:`cspace_map` (then ``joints``, ``resolution`` and ``t`` are
+            unused).
+        t: time (s) at which moving obstacles are placed.
     """
     plt = _pyplot()
     from matplotlib.colors import ListedColormap
 
-    m = cmap if cmap is not None else cspace_map(scene, joints, resolution)
+    m = cmap if cmap is not None else cspace_map(scene, joints, resolution, t=t)
     j0, j1 = m.joints
     a, b = m.values
     fig, ax = plt.subplots(figsize=(6.4, 5.8))
@@ -372,6 +380,7 @@ class PotentialGrid:
         force: (ny, nx, 2) net force in the plane (eq. 9-10).
         goal: (3,) the goal point.
         obstacles: names of the obstacles that cross the plane (the others are left out).
+        t: time (s) at which moving obstacles were placed.
     """
 
     x: np.ndarray
@@ -382,6 +391,7 @@ class PotentialGrid:
     force: np.ndarray
     goal: np.ndarray
     obstacles: tuple[str, ...] = ()
+    t: float = 0.0
 
     @property
     def total(self) -> np.ndarray:
@@ -389,36 +399,42 @@ class PotentialGrid:
         return self.attractive + self.repulsive
 
 
-def _z_range(obs: Any) -> tuple[float, float]:
-    """Vertical extent (m) of an obstacle, from its placed bounding box."""
+def _placement(obs: Any, t: float) -> Any:
+    return obs.placement_at(t) if getattr(obs, "is_moving", False) else obs.placement
+
+
+def _z_range(obs: Any, place: Any) -> tuple[float, float]:
+    """Vertical extent (m) of an obstacle at ``place``, from its placed bounding box."""
     shape = obs.geometry()
     shape.computeLocalAABB()
     lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
     signs = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=float)
-    place = obs.placement
     z = (lo + signs * (hi - lo)) @ np.asarray(place.rotation)[2] + float(place.translation[2])
     return float(z.min()), float(z.max())
 
 
-def _outline_radius(obs: Any, z: float) -> float:
+def _outline_radius(obs: Any, z: float, centre_z: float) -> float:
     """Radius (m) of a round obstacle's outline in the plane at height ``z``."""
     if obs.type == "sphere":
-        dz = float(z - obs.position[2])
+        dz = float(z - centre_z)
         return float(np.sqrt(max(obs.radius**2 - dz**2, 0.0)))
     return float(obs.radius)
 
 
-def _obstacle_distance_2d(obs: Any, p: np.ndarray, z: float = 0.0
+def _obstacle_distance_2d(obs: Any, place: Any, p: np.ndarray, z: float = 0.0
                           ) -> tuple[float, np.ndarray] | None:
-    """Signed distance (m) in the plane from ``p`` (2,) to an obstacle's outline, and the unit
-    vector from the obstacle towards ``p`` (circles for round shapes, rectangles for boxes)."""
-    c = np.asarray(obs.position[:2], dtype=float)
+    """Signed distance (m) in the plane from ``p`` (2,) to an obstacle's outline (the obstacle
+    at ``place``), and the unit vector from the obstacle towards ``p`` (circles for round
+    shapes, rectangles for boxes)."""
+    centre = np.asarray(place.translation, dtype=float)
+    c = centre[:2]
     if obs.type in ("sphere", "cylinder", "capsule"):
         v = p - c
         n = float(np.linalg.norm(v))
-        return n - _outline_radius(obs, z), (v / n if n > 1e-12 else np.array([1.0, 0.0]))
+        radius = _outline_radius(obs, z, float(centre[2]))
+        return n - radius, (v / n if n > 1e-12 else np.array([1.0, 0.0]))
     if obs.type == "box":
-        rot = obs.placement.rotation
+        rot = place.rotation
         yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
         cs, sn = np.cos(yaw), np.sin(yaw)
         r = np.array([[cs, -sn], [sn, cs]])
@@ -458,7 +474,7 @@ def _default_extent(scene: Scene, goal: np.ndarray, pad: float = 0.5
 def potential_grid(scene: Scene, resolution: int = 80,
                    extent: Sequence[float] | None = None, *,
                    influence_distance: float | None = None,
-                   repulsive_gain: float | None = None) -> PotentialGrid:
+                   repulsive_gain: float | None = None, t: float = 0.0) -> PotentialGrid:
     """The potentials of one point over the plane ``z = goal z`` (the paper's Fig. 3 and 4).
 
     The point is attracted to the goal (the end effector's goal position for joint goals) with
@@ -473,6 +489,7 @@ def potential_grid(scene: Scene, resolution: int = 80,
         extent: ``(xmin, xmax, ymin, ymax)`` (m); default around the goal, obstacles and arm.
         influence_distance: Q* (m), default the scene's.
         repulsive_gain: K_rep, default the scene's.
+        t: time (s) at which moving obstacles are placed.
     """
     from apf3d import fields
     from apf3d.planner import PlannerOptions
@@ -486,8 +503,8 @@ def potential_grid(scene: Scene, resolution: int = 80,
     x0, x1, y0, y1 = _default_extent(scene, goal) if extent is None else extent
     xs, ys = np.linspace(x0, x1, int(resolution)), np.linspace(y0, y1, int(resolution))
     z = float(goal[2])
-    obstacles = [o for o in scene.obstacles if o.type != "mesh"
-                 and _z_range(o)[0] <= z <= _z_range(o)[1]]
+    placed = [(o, _placement(o, float(t))) for o in scene.obstacles if o.type != "mesh"]
+    placed = [(o, pl) for o, pl in placed if _z_range(o, pl)[0] <= z <= _z_range(o, pl)[1]]
     u_att = np.zeros((len(ys), len(xs)))
     u_rep = np.zeros_like(u_att)
     force = np.zeros((len(ys), len(xs), 2))
@@ -498,30 +515,32 @@ def potential_grid(scene: Scene, resolution: int = 80,
                 np.array([[x - goal[0], y - goal[1], 0.0]]), opts.attractive_gain,
                 opts.conic_distance)
             force[iy, ix] = f_att[0, :2]
-            near = [d for d in (_obstacle_distance_2d(o, p, z) for o in obstacles) if d]
+            near = [d for d in (_obstacle_distance_2d(o, pl, p, z) for o, pl in placed) if d]
             if near:
                 dist = np.array([d for d, _ in near])
                 mag, u_rep[iy, ix] = fields.repulsive(dist, k_rep, q_star)
                 force[iy, ix] += np.sum(mag[:, None] * np.array([g for _, g in near]), axis=0)
-    return PotentialGrid(xs, ys, z, u_att, u_rep, force, goal, tuple(o.name for o in obstacles))
+    return PotentialGrid(xs, ys, z, u_att, u_rep, force, goal, tuple(o.name for o, _ in placed),
+                         float(t))
 
 
 def plot_potential_surfaces(scene: Scene, out: str | os.PathLike[str] | None = None,
                             resolution: int = 80, extent: Sequence[float] | None = None, *,
                             cap: float | None = None, influence_distance: float | None = None,
-                            repulsive_gain: float | None = None,
+                            repulsive_gain: float | None = None, t: float = 0.0,
                             grid: PotentialGrid | None = None) -> Any:
     """The paper's Fig. 3 and 4: attractive, repulsive and total potential of a single point.
 
     Three 3D surfaces over the workspace grid of :func:`potential_grid`, and a top view of the
     total potential with the direction of the net force (eq. 9-10). The repulsion grows without
     bound at the obstacles, so it is clipped at ``cap`` (default: the largest attractive value
-    on the grid) for display.
+    on the grid) for display. Moving obstacles are placed at time ``t`` (s); ``grid`` is a
+    precomputed :func:`potential_grid`.
     """
     plt = _pyplot()
     g = grid if grid is not None else potential_grid(
         scene, resolution, extent, influence_distance=influence_distance,
-        repulsive_gain=repulsive_gain)
+        repulsive_gain=repulsive_gain, t=t)
     top = float(np.max(g.attractive)) if cap is None else float(cap)
     rep = np.minimum(g.repulsive, top)
     total = g.attractive + rep
@@ -543,7 +562,7 @@ def plot_potential_surfaces(scene: Scene, out: str | os.PathLike[str] | None = N
     norm = np.maximum(np.linalg.norm(f, axis=2), 1e-12)
     ax.quiver(xx[::step, ::step], yy[::step, ::step], f[..., 0] / norm, f[..., 1] / norm,
               color="white", scale=28, width=0.004)
-    _draw_obstacles(ax, scene, names=set(g.obstacles))
+    _draw_obstacles(ax, scene, names=set(g.obstacles), t=g.t)
     ax.plot(g.goal[0], g.goal[1], "r*", ms=14)
     ax.set_aspect("equal")
     ax.set(title="total and net force direction", xlabel="x (m)", ylabel="y (m)",

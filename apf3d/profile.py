@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from apf3d.exceptions import InvalidParameter
 from apf3d.planner import PlannerOptions, PotentialField
 from apf3d.robot import Robot
 from apf3d.scene import Goal, Obstacle
@@ -32,6 +33,10 @@ def random_spheres(n: int, seed: int = 0, radius: float = 0.05) -> list[Obstacle
 def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats: int = 5,
                  control_points: str = "nearest") -> dict[str, Any]:
     """Median and p95 microseconds of one APF step, a breakdown, and the brute-force floor."""
+    if isinstance(n_obstacles, bool) or not isinstance(n_obstacles, int) or n_obstacles < 0:
+        raise InvalidParameter(f"the number of obstacles must be >= 0, got {n_obstacles!r}")
+    if samples < 1 or repeats < 1:
+        raise InvalidParameter(f"samples and repeats must be >= 1, got {samples}, {repeats}")
     robot = Robot.from_example(robot_name)
     obstacles = random_spheres(n_obstacles)
     rng = np.random.default_rng(1)

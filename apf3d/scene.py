@@ -253,9 +253,7 @@ def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None) -> 
     start = _configuration(ctx, robot, data.get("start"), "start")
     goal = _goal(ctx, robot, data.get("goal"))
     obstacles = _obstacles(ctx, data.get("obstacles", []), "obstacles")
-    planner = data.get("planner", {})
-    if not isinstance(planner, Mapping):
-        raise SceneError(ctx.name, "planner", "must be a table")
+    planner = _planner_table(ctx, data.get("planner", {}), "planner")
     return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
                  planner=dict(planner), source=ctx.path, set_name=name)
 
@@ -381,7 +379,7 @@ def _resolve(ctx: _Ctx, value: Any, key: str, is_dir: bool = False) -> Path:
 
 def _check_joint_names(ctx: _Ctx, data: Mapping[str, Any], robot: Robot) -> None:
     names = data.get("joint_names")
-    if names is not None and tuple(names) != robot.joint_names:
+    if names is not None and (not isinstance(names, list) or tuple(names) != robot.joint_names):
         raise ctx.error("joint_names", f"must be {list(robot.joint_names)}, got {names!r}")
 
 
@@ -497,6 +495,8 @@ def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
         raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc}") from exc
     if mesh.num_tris == 0:
         raise ctx.error(f"{key}.file", f"mesh {path} has no triangles")
+    if not np.all(np.isfinite(np.asarray(mesh.vertices()))):
+        raise ctx.error(f"{key}.file", f"mesh {path} has non-finite vertices")
     return {"file": path, "scale": scale}
 
 
@@ -513,8 +513,23 @@ def _problem(ctx: _Ctx, robot: Robot, item: Any, key: str, set_name: str) -> Sce
     start = _configuration(ctx, robot, item.get("start"), f"{key}.start")
     goal = Goal(q=_configuration(ctx, robot, item.get("goal"), f"{key}.goal"))
     obstacles = _obstacles(ctx, item.get("obstacles", []), f"{key}.obstacles")
+    planner = _planner_table(ctx, item.get("planner", {}), f"{key}.planner")
     return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
-                 planner=dict(item.get("planner", {})), source=ctx.path, set_name=set_name)
+                 planner=planner, source=ctx.path, set_name=set_name)
+
+
+def _planner_table(ctx: _Ctx, value: Any, key: str) -> dict[str, Any]:
+    """The [planner] overrides, checked against PlannerOptions now (file, key, reason)."""
+    if not isinstance(value, Mapping):
+        raise ctx.error(key, f"must be a table of planner options, got {value!r}")
+    from apf3d.planner import PlannerOptions  # the planner sits above the scene
+
+    try:
+        PlannerOptions.from_mapping(value)
+    except (Apf3dError, TypeError) as exc:
+        bad = next((k for k in value if k not in PlannerOptions.__dataclass_fields__), None)
+        raise ctx.error(f"{key}.{bad}" if bad else key, str(exc)) from exc
+    return dict(value)
 
 
 def problem_names(scenes: Sequence[Scene]) -> list[str]:

@@ -130,7 +130,7 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
         raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {path.shape}")
     if not np.all(np.isfinite(path)):
         raise InvalidParameter("path has non-finite values")
-    if resolution <= 0:
+    if not np.isfinite(resolution) or resolution <= 0:
         raise InvalidParameter(f"resolution must be positive, got {resolution}")
     obstacles = scene.obstacles if isinstance(scene, Scene) else tuple(scene)
     if any(o.is_moving for o in obstacles):

@@ -1060,15 +1060,18 @@ def _goal_marker(scene: Any) -> np.ndarray:
     return scene.robot.end_effector_position(scene.goal.q)
 
 
-def _control_segments(scene: Any, path: np.ndarray, influence: float
-                      ) -> list[list[ControlSegment]]:
-    """Per row, the nearest-point segments inside the influence distance."""
+def _control_segments(scene: Any, path: np.ndarray, influence: float,
+                      times: np.ndarray | None = None) -> list[list[ControlSegment]]:
+    """Per row, the nearest-point segments inside the influence distance (moving obstacles
+    placed at the row's time)."""
     from apf3d.distance import DistanceModel
 
     dm = DistanceModel(scene.robot, scene.obstacles, influence_distance=influence,
                        self_influence_distance=0.0)
     out = []
-    for q in path:
+    for i, q in enumerate(path):
+        if times is not None:
+            dm.set_time(float(times[i]))
         dm.update(q)
         c = dm.contacts(*dm.joint_poses())
         out.append([(p, o, float(d)) for p, o, d in zip(c.point, c.other, c.distance,
@@ -1076,10 +1079,37 @@ def _control_segments(scene: Any, path: np.ndarray, influence: float
     return out
 
 
+def _is_moving(obstacle: Any) -> bool:
+    return bool(getattr(obstacle, "is_moving", False))
+
+
+def _obstacle_placements(scene: Any, times: np.ndarray) -> list[list[pin.SE3]] | None:
+    """Per row, the placement of every obstacle at the row's time; None if none moves."""
+    if not any(_is_moving(o) for o in scene.obstacles):
+        return None
+    return [[o.placement_at(float(t)) if _is_moving(o) else o.placement for o in scene.obstacles]
+            for t in times]
+
+
+def _result_times(result: Any, t: ArrayLike | None) -> np.ndarray:
+    """The replay times of the rows: ``t``, else ``result.t`` (the planner clock, s) when it
+    holds one non-decreasing time per row and spans a positive duration, else 30 rows/s."""
+    n = len(result.path)
+    if t is not None:
+        return _check_times(t, n)
+    times = np.asarray(getattr(result, "t", np.zeros(0)), dtype=float).ravel()
+    if (times.shape == (n,) and np.all(np.isfinite(times)) and np.all(np.diff(times) >= 0)
+            and (n == 1 or times[-1] > times[0])):
+        return times - times[0]
+    return np.arange(n, dtype=float) / DEFAULT_FPS
+
+
 def record_html(result: Any, scene: Any, out_path: str | os.PathLike[str], *,
                 visual: bool = False, control_points: bool = False,
                 t: ArrayLike | None = None) -> Path:
     """Write the self-contained HTML replay of a :class:`~apf3d.PlanResult` in its scene.
+
+    Moving obstacles move with the robot, on the same clock.
 
     Args:
         result: the planning result.
@@ -1087,29 +1117,40 @@ def record_html(result: Any, scene: Any, out_path: str | os.PathLike[str], *,
         out_path: HTML file to write.
         visual: draw the visual meshes (about 15 MB for the Panda) instead of the collision
             meshes (about 1.4 MB).
-        control_points: draw the nearest-point segments (robot to obstacle) of every row,
-            coloured by clearance.
-        t: times (s) of the rows; default ``result.t`` when it holds seconds, else 30 rows/s.
+        control_points: draw the nearest-point segments (robot to obstacle, within 0.2 m) of
+            every row, coloured by clearance (red at contact, green at 0.2 m).
+        t: times (s) of the rows; default ``result.t``, the planner clock (``dt`` per row),
+            or 30 rows/s when the result has no usable times.
     """
     robot = scene.robot
     geometry = robot.visual_model if visual else robot.collision_model
-    segments = _control_segments(scene, result.path, 0.2) if control_points else None
+    times = _result_times(result, t)
+    moving = any(_is_moving(o) for o in scene.obstacles)
+    segments = (_control_segments(scene, result.path, 0.2, times if moving else None)
+                if control_points else None)
     status = "success" if result.success else result.status.value
     return record_html_from_model(
         out_path, robot.model, geometry, result.path, obstacles=_scene_obstacles(scene),
-        end_effector=robot.end_effector, goal_position=_goal_marker(scene), t=t,
+        end_effector=robot.end_effector, goal_position=_goal_marker(scene), t=times,
         title=f"apf3d: {scene.name} ({robot.name}, {status})", control_points=segments,
+        obstacle_placements=_obstacle_placements(scene, times),
     )
 
 
 def show_scene(scene: Any, out_path: str | os.PathLike[str], *, visual: bool = False) -> Path:
-    """Render a scene's start (and joint goal) pose as an HTML page, without planning."""
+    """Render a scene without planning: the start pose, and for a joint goal the goal pose
+    (held 1 s at the start, 1 s moving straight to the goal in joint space, held 1 s).
+
+    Moving obstacles are drawn moving over the same seconds (from t = 0).
+    """
     robot = scene.robot
     rows = [scene.start] if scene.goal.q is None else [scene.start, scene.start, scene.goal.q,
                                                        scene.goal.q]
+    times = np.arange(len(rows), dtype=float)
     return record_html_from_model(
         out_path, robot.model, robot.visual_model if visual else robot.collision_model,
         np.array(rows), obstacles=_scene_obstacles(scene), end_effector=robot.end_effector,
-        goal_position=_goal_marker(scene), t=np.arange(len(rows), dtype=float), trail=False,
+        goal_position=_goal_marker(scene), t=times, trail=False,
         title=f"apf3d scene: {scene.name} ({robot.name})",
+        obstacle_placements=_obstacle_placements(scene, times),
     )

@@ -137,10 +137,6 @@ def test_run_task_reports_bad_options_as_invalid(files: list[Path]) -> None:
     assert "max_step must be positive, got -0.5" in result["error"]
 
 
-@pytest.mark.xfail(reason="bench.py run_task (line ~71) catches only Apf3dError, and scene.py "
-                   "_problem (line ~517) raises a bare TypeError for a non-object 'planner': the "
-                   "whole benchmark (and `apf3d bench`) crashes instead of reporting INVALID",
-                   strict=True, raises=TypeError)
 def test_run_task_never_raises_for_a_bad_problem(tmp_path: Path) -> None:
     path = tmp_path / "broken.json"
     path.write_text(json.dumps(problem_set([{"name": "p", "start": START, "goal": START,

@@ -177,7 +177,7 @@ def result_shots(browser, tmp_path_factory) -> dict[str, dict[str, np.ndarray]]:
         result = plan(scene)
         assert result.success, name
         html = viz.record_html(result, scene, tmp / f"{name}.html")
-        duration = (len(result.path) - 1) / viz.DEFAULT_FPS
+        duration = float(result.t[-1])  # the replay runs on the planner clock
         url = html.resolve().as_uri()
         jobs[f"{name}-start"] = (f"{url}#t=0&controls=0", 1000)
         jobs[f"{name}-end"] = (f"{url}#t={duration:.3f}&controls=0", 1000)

@@ -301,7 +301,7 @@ def test_invalid_input_in_process(cli: tuple[Path, dict[str, Run]], args: list[s
                             "ignore:invalid value:RuntimeWarning")
 @pytest.mark.parametrize(
     ("args", "pattern"),
-    [pytest.param(a, p, marks=pytest.mark.xfail(reason=why, strict=True), id=n)
+    [pytest.param(a, p, id=n)
      for n, a, p, why in CRASHES])
 def test_invalid_input_that_crashes(cli: tuple[Path, dict[str, Run]], args: list[str],
                                     pattern: str, capsys: pytest.CaptureFixture[str],
@@ -316,7 +316,9 @@ def test_invalid_input_that_crashes(cli: tuple[Path, dict[str, Run]], args: list
 
 def test_no_command_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
-    assert "usage: apf3d" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "usage: apf3d" in out.out
+    assert out.err.count("\n") == 1 and "a command is required" in out.err
 
 
 def test_version(capsys: pytest.CaptureFixture[str]) -> None:

@@ -6,11 +6,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import SCENES
 
 from apf3d import InvalidParameter, PlanStatus, load_scene, plan, validate_path
 from apf3d.scene import scene_from_dict
-
-from conftest import SCENES
 
 DYNAMIC = ["panda_thrown_ball", "ur5_swinging_bar"]
 

@@ -6,13 +6,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import SCENES
 
 import apf3d
 from apf3d import PlannerOptions, PlanStatus, load_scene, plan, validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.scene import Goal, Obstacle, Scene
-
-from conftest import SCENES
 
 SCENE_FILES = sorted(SCENES.glob("*.toml"))
 

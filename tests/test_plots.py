@@ -151,3 +151,25 @@ def test_stuck_result_plots(planar3, tmp_path):
     assert_png(out, 2_000)
     empty = dataclasses.replace(plain, events=())
     assert plots.event_rows(empty) == []
+
+
+def test_moving_obstacles_are_placed_at_t(planar3, tmp_path):
+    circle = Obstacle(name="circle", type="cylinder", position=np.array([0.5, 1.0, 0.0]),
+                      radius=0.15, length=0.4, velocity=np.array([0.5, 0.0, 0.0]))
+    scene = Scene(name="moving", robot=planar3, start=np.array([-1.5708, 1.5708, 0.0]),
+                  goal=Goal(position=np.array([0.0, 1.5, 0.0])), obstacles=(circle,))
+    extent = (-0.5, 2.0, -1.0, 2.0)
+    centres = []
+    for t in (0.0, 1.0):
+        g = plots.potential_grid(scene, resolution=51, extent=extent, t=t)
+        inside = g.repulsive >= g.repulsive.max()  # the clipped-at-the-barrier disc
+        iy, ix = np.nonzero(inside)
+        centres.append((g.x[ix].mean(), g.y[iy].mean()))
+    assert centres[1][0] - centres[0][0] == pytest.approx(0.5, abs=0.06)
+    assert centres[1][1] == pytest.approx(centres[0][1], abs=0.06)
+    a = plots.cspace_map(scene, resolution=20, t=0.0)
+    b = plots.cspace_map(scene, resolution=20, t=1.0)
+    assert not np.array_equal(a.grid, b.grid)
+    out = tmp_path / "moving.png"
+    plots.plot_potential_surfaces(scene, out, resolution=20, t=1.0)
+    assert_png(out)

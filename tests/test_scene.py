@@ -466,9 +466,6 @@ def test_urdf_robot_with_missing_file(tmp_path: Path) -> None:
         load_scene(write_scene(tmp_path, data))
 
 
-@pytest.mark.xfail(reason="scene.py _mesh_args (line ~491) accepts a mesh whose vertices "
-                   "are NaN: coal parses a binary STL of NaN floats without error, and then every "
-                   "configuration collides with it", strict=True)
 def test_mesh_with_non_finite_vertices_is_rejected(tmp_path: Path) -> None:
     facet = struct.pack("<12fH", *([math.nan] * 12), 0)
     (tmp_path / "nan.stl").write_bytes(b"\0" * 80 + struct.pack("<I", 1) + facet)
@@ -479,9 +476,6 @@ def test_mesh_with_non_finite_vertices_is_rejected(tmp_path: Path) -> None:
         load_scene(write_scene(tmp_path, data))
 
 
-@pytest.mark.xfail(reason="scene.py scene_from_dict (line ~256) keeps the [planner] table "
-                   "unchecked: a typo is only found by plan(), as an InvalidParameter that names "
-                   "neither the file nor planner.<key>", strict=True)
 def test_unknown_planner_option_in_scene_is_a_scene_error(tmp_path: Path) -> None:
     data = base_scene()
     data["obstacles"] = []
@@ -639,18 +633,12 @@ def test_toml_file_as_a_problem_entry(scene_dir: Path) -> None:
         load_problem_entry(path, 1)
 
 
-@pytest.mark.xfail(reason="scene.py _check_joint_names (line ~384) calls tuple(names) on any "
-                   "JSON value: a number raises a bare TypeError instead of a SceneError",
-                   strict=True, raises=TypeError)
 def test_joint_names_not_a_list(tmp_path: Path) -> None:
     path = write_json(tmp_path / "tiny.json", problem_set(joint_names=7))
     with pytest.raises(SceneError, match=r"tiny\.json: joint_names: must be"):
         load_problem_entry(path, 0)
 
 
-@pytest.mark.xfail(reason="scene.py _problem (line ~517) calls dict(item['planner']) unchecked: "
-                   "a list or string raises a bare TypeError/ValueError instead of a SceneError",
-                   strict=True, raises=(TypeError, ValueError))
 @pytest.mark.parametrize("planner", [[1, 2], "fast"])
 def test_problem_planner_not_an_object(tmp_path: Path, planner: Any) -> None:
     doc = copy.deepcopy(problem_set())

@@ -141,10 +141,6 @@ def test_non_positive_resolution(wall_scene: Scene, resolution: float) -> None:
         validate_path(wall_scene.robot, wall_scene, path, resolution=resolution)
 
 
-@pytest.mark.xfail(reason="validate.py validate_path (line ~133) tests `resolution <= 0`, which "
-                   "is False for NaN: _dense then fails in int(np.ceil(nan)) with a bare "
-                   "ValueError 'cannot convert float NaN to integer'", strict=True,
-                   raises=ValueError)
 def test_nan_resolution(wall_scene: Scene) -> None:
     path = np.array([ready(-0.8), ready(-0.7)])
     with pytest.raises(InvalidParameter, match="resolution must be"):

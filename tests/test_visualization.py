@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import re
 import struct
@@ -404,7 +405,58 @@ def test_record_html_of_a_result(table_result, tmp_path):
     np.testing.assert_allclose(np.reshape(goal[0]["matrix"], (4, 4))[3, :3],
                                scene.robot.end_effector_position(scene.goal.q), atol=1e-6)
     times = floats(clips_of(text)["/meshcat/apf3d/ee_marker"]["tracks"][0]["times"])
-    assert times[-1] == pytest.approx((len(result.path) - 1) / viz.DEFAULT_FPS, rel=1e-5)
+    np.testing.assert_allclose(times, result.t, rtol=1e-5)  # the planner clock
+    assert not any(p.startswith("/meshcat/apf3d/obstacles/") for p in clips_of(text))  # static
+
+
+def test_record_html_times(table_result, tmp_path):
+    scene, result = table_result
+    n = len(result.path)
+    out = viz.record_html(result, scene, tmp_path / "slow.html", t=np.linspace(0.0, 9.0, n))
+    times = floats(clips_of(out.read_text())["/meshcat/apf3d/ee_marker"]["tracks"][0]["times"])
+    assert times[-1] == pytest.approx(9.0)
+    untimed = dataclasses.replace(result, t=np.zeros(0))  # e.g. a result without a clock
+    out = viz.record_html(untimed, scene, tmp_path / "untimed.html")
+    times = floats(clips_of(out.read_text())["/meshcat/apf3d/ee_marker"]["tracks"][0]["times"])
+    assert times[-1] == pytest.approx((n - 1) / viz.DEFAULT_FPS, rel=1e-5)
+    with pytest.raises(DimensionMismatch):
+        viz.record_html(result, scene, tmp_path / "bad.html", t=[0.0, 1.0])
+
+
+def test_record_html_moves_the_moving_obstacles(tmp_path):
+    scene = load_scene(SCENES / "panda_thrown_ball.toml")
+    (ball,) = scene.obstacles
+    assert ball.is_moving
+    result = plan(scene)
+    out = viz.record_html(result, scene, tmp_path / "ball.html", control_points=True)
+    clips = clips_of(out.read_text())
+    track = clips["/meshcat/apf3d/obstacles/ball"]["tracks"][0]
+    times = floats(track["times"])
+    np.testing.assert_allclose(times, result.t, rtol=1e-5, atol=1e-6)
+    positions = floats(track["values"]).reshape(-1, 3)
+    expected = np.array([ball.placement_at(t).translation for t in result.t])
+    np.testing.assert_allclose(positions, expected, atol=1e-5)  # 1 m/s along -y
+    assert np.ptp(positions[:, 1]) > 0.5
+    # the nearest-point segments follow the ball too: segment lengths are the clearances
+    slots = [p for p in clips if p.startswith("/meshcat/apf3d/control_points/")]
+    n = len(result.path)
+    lengths = np.stack([floats(clips[p]["tracks"][2]["values"]).reshape(n, 3)[:, 1]
+                        for p in slots])
+    visible = np.array([clips[p]["tracks"][4]["values"] for p in slots], dtype=bool)
+    shortest = np.where(visible, lengths, np.inf).min(axis=0)
+    close = result.clearance < 0.1
+    np.testing.assert_allclose(shortest[close], result.clearance[close], atol=2e-4)
+
+
+def test_show_scene_moving_obstacle(tmp_path):
+    scene = load_scene(SCENES / "ur5_swinging_bar.toml")
+    (bar,) = scene.obstacles
+    out = viz.show_scene(scene, tmp_path / "bar.html")
+    clips = clips_of(out.read_text())
+    quats = floats(clips["/meshcat/apf3d/obstacles/bar"]["tracks"][1]["values"]).reshape(-1, 4)
+    expected = [pin.Quaternion(bar.placement_at(t).rotation).coeffs() for t in range(4)]
+    for got, want in zip(quats, expected, strict=True):
+        assert abs(np.dot(got, want)) == pytest.approx(1.0, abs=1e-5)  # q and -q: same turn
 
 
 def test_record_html_with_control_points(table_result, tmp_path):
