@@ -427,7 +427,8 @@ def _paper_control_points(model: pin.Model, ee: str) -> tuple[ControlPoint, ...]
         else:
             continue
         points.append(ControlPoint(f"mid:{model.names[j]}", j, 0.5 * tip))
-    points.append(ControlPoint("ee", int(ee_frame.parentJoint), np.array(ee_frame.placement.translation)))
+    ee_offset = np.array(ee_frame.placement.translation)
+    points.append(ControlPoint("ee", int(ee_frame.parentJoint), ee_offset))
     return tuple(points)
 
 
@@ -448,7 +449,8 @@ def _build_planar3() -> Robot:
             min_config=np.array([-np.pi]), max_config=np.array([np.pi]),
         )
         body = pin.SE3(rot_x_to_z.rotation, np.array([0.5 * length, 0.0, 0.0]))
-        model.appendBodyToJoint(jid, pin.Inertia.FromCylinder(1.0, 0.03, length), pin.SE3.Identity())
+        inertia = pin.Inertia.FromCylinder(1.0, 0.03, length)
+        model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         fid = model.addFrame(pin.Frame(f"link{k + 1}", jid, pin.SE3.Identity(), pin.FrameType.BODY))
         capsule = coal.Capsule(PLANAR3_LINK_RADIUS, length)
         col.addGeometryObject(pin.GeometryObject(f"link{k + 1}_0", jid, fid, body, capsule))

@@ -454,7 +454,8 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
     if "position" in item or "waypoints" not in item:
         args["position"] = ctx.vector(item.get("position"), f"{key}.position", 3)
     if "quaternion_xyzw" in item:
-        args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"], f"{key}.quaternion_xyzw")
+        quat_key = f"{key}.quaternion_xyzw"
+        args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"], quat_key)
     if "radius" in _SIZE_KEYS[kind]:
         args["radius"] = ctx.number(item["radius"], f"{key}.radius", positive=True)
     if "length" in _SIZE_KEYS[kind]:
