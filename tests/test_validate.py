@@ -216,3 +216,25 @@ def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path, wall_scene: Sc
         check_endpoints(scene)
     result = validate_path(scene.robot, scene, np.array([ready(-0.8), READY]))
     assert not result.valid and result.collision.other == "cube"
+
+
+def test_broad_phase_agrees_with_every_pair(panda):
+    """The AABB-tree check gives the same answer as checking every collision pair."""
+    import pinocchio as pin
+
+    from apf3d.scene import Obstacle
+    from apf3d.validate import CollisionChecker
+
+    rng = np.random.default_rng(2)
+    obstacles = [Obstacle(name=f"b{i}", type="box", position=p,
+                          half_extents=rng.uniform(0.02, 0.15, 3))
+                 for i, p in enumerate(rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.0], (10, 3)))]
+    checker = CollisionChecker(panda, obstacles)
+    hits = 0
+    for _ in range(150):
+        q = pin.randomConfiguration(panda.model)
+        every = pin.computeCollisions(panda.model, checker.data, checker.geom_model,
+                                      checker.geom_data, q, False)
+        assert checker.collides(q) == bool(every)
+        hits += bool(every)
+    assert 10 < hits < 140
