@@ -20,7 +20,7 @@ import numpy as np
 from apf3d.exceptions import Apf3dError
 from apf3d.scene import load_any
 
-PLANNERS = ("apf",)
+PLANNERS = ("apf", "hybrid", "rrtconnect")
 
 #: Resolution (rad) of the benchmark's own re-validation of every success.
 RECHECK_RESOLUTION = 0.005
@@ -61,13 +61,12 @@ def _count_problems(path: Path) -> int:
 
 def run_task(task: Task) -> dict[str, Any]:
     """Run one problem; invalid input is reported as status ``INVALID``, never raised."""
-    from apf3d.planner import plan
     from apf3d.scene import load_problem_entry
     from apf3d.validate import validate_path
 
     try:
         scene = load_problem_entry(task.file, task.index)
-        result = plan(scene, dict(task.options) or None)
+        result = _run_planner(task.planner, scene, dict(task.options))
     except (Apf3dError, ValueError, TypeError) as exc:
         # invalid input of one problem: reported, never fatal for the whole benchmark
         return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
@@ -84,8 +83,26 @@ def run_task(task: Task) -> dict[str, Any]:
         "collision": str(result.validation.collision) if result.validation.collision else None,
         "planning_time_s": result.planning_time_s, "iterations": result.iterations,
         "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,
+        "escapes": len(result.events),
+        "strategies": sorted({name for name, _, _ in result.segments}),
         "path": result.path.tolist(),
     }
+
+
+def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
+    from apf3d.planner import plan
+
+    if planner == "apf":
+        return plan(scene, options or None)
+    if planner == "hybrid":
+        from apf3d.hybrid import plan_hybrid
+
+        return plan_hybrid(scene, options or None)
+    if planner == "rrtconnect":
+        from apf3d.sampling import plan_rrtconnect
+
+        return plan_rrtconnect(scene, seed=int(options.get("seed", 0)))
+    raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 
 def run_benchmark(
@@ -134,13 +151,15 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
         "p95_time_s": float(np.percentile(times, 95)) if times.size else None,
         "median_path_length_rad": float(np.median(lengths)) if lengths.size else None,
         "min_clearance_m": float(clear.min()) if clear.size else None,
+        "mean_escapes": float(np.mean([p.get("escapes", 0) for p in valid])) if valid else 0.0,
     }
 
 
 def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
     """A plain-text table of :func:`summarize` output."""
     head = (f"{'planner':<8} {'set':<18} {'solved':>11} {'invalid':>7} {'median ms':>10} "
-            f"{'p95 ms':>9} {'path rad':>9} {'min clear mm':>12} {'false succ':>10}")
+            f"{'p95 ms':>9} {'path rad':>9} {'min clear mm':>12} {'escapes':>7} "
+            f"{'false succ':>10}")
     lines = [head, "-" * len(head)]
     order = sorted(k for k in summary if k != "all") + ["all"]
     for name in order:
@@ -151,7 +170,24 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
             f"{s['invalid']:>6} {_ms(s['median_time_s']):>10} {_ms(s['p95_time_s']):>9} "
             f"{_num(s['median_path_length_rad'], 2):>9} "
             f"{_num(None if s['min_clearance_m'] is None else 1000 * s['min_clearance_m'], 1):>12} "
-            f"{s['false_successes']:>10}")
+            f"{s.get('mean_escapes', 0.0):>7.1f} {s['false_successes']:>10}")
+    return "\n".join(lines)
+
+
+def format_comparison(runs: dict[str, dict[str, Any]]) -> str:
+    """Planners side by side on the same problems (the ``all`` rows), with median speed-ups."""
+    lines = [f"{'planner':<12} {'solved':>8} {'median ms':>10} {'p95 ms':>9} {'path rad':>9} "
+             f"{'escapes':>7} {'false succ':>10}"]
+    for name, run in runs.items():
+        s = run["summary"]["all"]
+        lines.append(f"{name:<12} {s['solved_pct']:>7.1f}% {_ms(s['median_time_s']):>10} "
+                     f"{_ms(s['p95_time_s']):>9} {_num(s['median_path_length_rad'], 2):>9} "
+                     f"{s.get('mean_escapes', 0.0):>7.1f} {s['false_successes']:>10}")
+    base = runs.get("rrtconnect", {}).get("summary", {}).get("all", {}).get("median_time_s")
+    for name, run in runs.items():
+        t = run["summary"]["all"]["median_time_s"]
+        if base and t and name != "rrtconnect":
+            lines.append(f"median speed-up of {name} over rrtconnect: {base / t:.1f}x")
     return "\n".join(lines)
 
 

@@ -181,6 +181,8 @@ def _bench(args: argparse.Namespace) -> int:
         summary = bench.summarize(problems)
         print(bench.format_table(summary, planner))
         out["runs"][planner] = {"problems": problems, "summary": summary}
+    if len(planners) > 1:
+        print(bench.format_comparison(out["runs"]))
     if args.out:
         first = out["runs"][planners[0]]
         write_json_atomic(args.out, {"planner": planners[0], "problems": first["problems"],

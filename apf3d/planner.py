@@ -77,6 +77,8 @@ class PlannerOptions:
             near an obstacle stays reachable (after Ge and Cui, 2000); 0 disables.
         goal_connect: for joint goals, try the straight segment to the goal when the arm has
             come closer; taken when collision-free.
+        connect_clearance: a straight connecting segment must keep this clearance (m), or the
+            clearance of its two ends if they are closer than that.
         orientation_point_offset: distance (m) of the two hand-frame attraction points from the
             end effector.
         dt: planner clock (s): row ``k`` of the path is at ``t = k dt`` and sees the moving
@@ -95,7 +97,7 @@ class PlannerOptions:
     control_points: str = "nearest"
     attractive_gain: float = 1.0
     conic_distance: float = 0.3
-    repulsive_gain: float = 0.002
+    repulsive_gain: float = 0.0005
     influence_distance: float = 0.1
     self_repulsive_gain: float = 0.0005
     self_influence_distance: float = 0.02
@@ -111,6 +113,7 @@ class PlannerOptions:
     goal_repulsion_scaling: float = 0.5
     goal_repulsion_distance: float = 0.2
     goal_connect: bool = True
+    connect_clearance: float = 0.005
     orientation_point_offset: float = 0.1
     dt: float = 0.01
     bidirectional: bool = True
@@ -144,7 +147,8 @@ class PlannerOptions:
         self._check_escapes()
         for name in ("repulsive_gain", "self_repulsive_gain", "self_influence_distance",
                      "stall_step", "joint_limit_margin", "joint_limit_gain",
-                     "goal_repulsion_scaling", "goal_repulsion_distance"):
+                     "goal_repulsion_scaling", "goal_repulsion_distance",
+                     "connect_clearance"):
             if getattr(self, name) < 0:
                 raise InvalidParameter(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -390,11 +394,12 @@ class PotentialField:
 
     # ------------------------------------------------------------------ straight segments
     def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
-                           t0: float | None = None) -> np.ndarray | None:
+                           t0: float | None = None, margin: float = 0.0) -> np.ndarray | None:
         """Clearances at ``resolution`` along the straight segment, or None if it collides.
 
         With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
-        (each sample becomes a path row).
+        (each sample becomes a path row). A sample closer than ``margin`` (m) counts as a
+        collision.
         """
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
         order = _bisection_order(n)
@@ -407,7 +412,7 @@ class PotentialField:
             q = qa + (qb - qa) * ((k + 1) / n)
             dm.update(q)
             contacts = dm.contacts(*dm.joint_poses())
-            if contacts.distance.size and contacts.distance.min() <= 0.0:
+            if contacts.distance.size and contacts.distance.min() <= margin:
                 return None
             clear[k] = contacts.clearance
         return clear
@@ -738,7 +743,8 @@ class _Bidirectional:
         self.last_gap = gap
         field = self.fwd.field
         resolution = min(self.opts.max_step, 0.01)
-        clear = field.segment_clearances(self.fwd.q, self.bwd.q, resolution)
+        margin = _connect_margin(field, self.fwd.q, self.bwd.q)
+        clear = field.segment_clearances(self.fwd.q, self.bwd.q, resolution, margin=margin)
         if clear is None:
             return False
         self._join(clear)
@@ -801,7 +807,8 @@ def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.
     if goal is None:
         return False
     resolution = min(field.options.max_step, 0.01)
-    clear = field.segment_clearances(q, goal, resolution, t0)
+    margin = _connect_margin(field, q, goal)
+    clear = field.segment_clearances(q, goal, resolution, t0, margin)
     if clear is None:
         return False
     first = len(trace.path) - 1
@@ -815,6 +822,15 @@ def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.
     trace.segments.append(("connect", first, len(trace.path) - 1))
     _fill_potential(field, trace, first + 1, dt)
     return True
+
+
+def _connect_margin(field: PotentialField, qa: np.ndarray, qb: np.ndarray) -> float:
+    """Clearance (m) a connecting segment must keep: the option, or 90 % of the ends' own."""
+    ends = []
+    for q in (qa, qb):
+        state, _ = field.evaluate(q)
+        ends.append(state.clearance)
+    return max(0.0, float(min(field.options.connect_clearance, 0.9 * min(ends))))
 
 
 def _fill_potential(field: PotentialField, trace: _Trace, first: int, dt: float) -> None:

@@ -4,6 +4,8 @@ This is the only apf3d module that imports meshcat.
 
 * :func:`record_html_from_model` records a robot motion into ONE static HTML file (viewer
   JavaScript and msgpack scene commands inlined, no server, no network access needed).
+* :func:`record_html` does it for an apf3d result in its scene (moving obstacles move on the
+  planner clock, nearest-point segments optional), :func:`show_scene` for a scene alone.
 * :class:`LiveViewer` is a thin notebook helper around a meshcat server that listens on
   127.0.0.1 only. Nothing is started before :meth:`LiveViewer.start` (or a first
   :meth:`LiveViewer.show`).
@@ -50,7 +52,8 @@ with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.
     import meshcat.geometry as mg
     from pinocchio.visualize import MeshcatVisualizer
 
-__all__ = ["LiveViewer", "Obstacle", "fit_camera", "record_html_from_model", "sanitize_name"]
+__all__ = ["LiveViewer", "Obstacle", "fit_camera", "record_html", "record_html_from_model",
+           "sanitize_name", "show_scene"]
 
 Obstacle = tuple[str, coal.CollisionGeometry, pin.SE3, Sequence[float]]
 """``(name, geometry, placement, rgba)``; ``rgba`` may also be an RGB triple."""

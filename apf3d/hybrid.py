@@ -1,0 +1,82 @@
+"""``planner="hybrid"``: APF with escapes, then OMPL RRTConnect when the escapes fail.
+
+The paper's answer to local minima it cannot escape: "switch to a different planning strategy".
+The APF runs first with a reduced iteration budget; if it does not produce a validated path,
+RRTConnect (through apf3d's exact collision checker, then shortcut) continues from the last APF
+configuration, so the APF's progress is kept; if that configuration is not usable, RRTConnect
+starts from the start. ``PlanResult.segments`` says which strategy produced each part.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from apf3d.planner import PlannerOptions, plan
+from apf3d.result import PlanResult
+from apf3d.scene import Scene
+from apf3d.validate import CollisionChecker, validate_path
+
+#: APF iterations before the hybrid planner switches to RRTConnect.
+HYBRID_APF_ITERATIONS = 800
+
+
+def plan_hybrid(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None = None, *,
+                apf_iterations: int = HYBRID_APF_ITERATIONS, time_limit: float = 5.0,
+                seed: int = 0) -> PlanResult:
+    """APF with escapes; on failure, RRTConnect (OMPL, exact geometry) from where it stopped.
+
+    Args:
+        scene: the problem (joint goal for the fallback; position goals get the APF only).
+        options: APF options (see :class:`~apf3d.PlannerOptions`).
+        apf_iterations: iteration cap of the APF part.
+        time_limit: wall-clock limit (s) of the RRTConnect part.
+        seed: seed of the RRTConnect part.
+    """
+    overrides = dict(options) if isinstance(options, Mapping) else {}
+    if isinstance(options, PlannerOptions):
+        overrides = {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
+    overrides["max_iterations"] = min(int(overrides.get("max_iterations", apf_iterations)),
+                                      apf_iterations)
+    apf = plan(scene, overrides)
+    if apf.success or scene.goal.q is None or any(o.is_moving for o in scene.obstacles):
+        return apf
+    from apf3d.sampling import plan_rrtconnect
+
+    resume = _resume_row(scene, apf)
+    sub = dataclasses.replace(scene, start=apf.path[resume].copy())
+    rrt = plan_rrtconnect(sub, time_limit=time_limit, seed=seed)
+    return _stitch(scene, apf, resume, rrt)
+
+
+def _resume_row(scene: Scene, apf: PlanResult) -> int:
+    """The last APF row from which the path so far is valid (0 if none but the start)."""
+    if apf.validation.valid:
+        return len(apf.path) - 1
+    collision = apf.validation.collision
+    last = max(0, (collision.step if collision else 1) - 1)
+    checker = CollisionChecker(scene.robot, scene.obstacles)
+    while last > 0 and (checker.collides(apf.path[last])
+                        or not validate_path(scene.robot, scene, apf.path[: last + 1]).valid):
+        last //= 2
+    return last
+
+
+def _stitch(scene: Scene, apf: PlanResult, resume: int, rrt: PlanResult) -> PlanResult:
+    path = np.concatenate([apf.path[: resume + 1], rrt.path[1:]])
+    validation = validate_path(scene.robot, scene, path)
+    segments = tuple((n, a, min(b, resume)) for n, a, b in apf.segments if a < resume or a == 0)
+    segments += (("rrtconnect", resume, len(path) - 1),)
+    return dataclasses.replace(
+        apf, status=rrt.status, success=bool(rrt.success and validation.valid), path=path,
+        clearance=np.concatenate([apf.clearance[: resume + 1], rrt.clearance[1:]]),
+        potential=np.concatenate([apf.potential[: resume + 1], rrt.potential[1:]]),
+        goal_distance=np.concatenate([apf.goal_distance[: resume + 1], rrt.goal_distance[1:]]),
+        iterations=apf.iterations + rrt.iterations,
+        planning_time_s=apf.planning_time_s + rrt.planning_time_s, validation=validation,
+        segments=segments, t=np.arange(len(path), dtype=float) * (apf.t[1] - apf.t[0]
+                                                                   if len(apf.t) > 1 else 1.0),
+    )
