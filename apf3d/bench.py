@@ -70,14 +70,15 @@ def run_task(task: Task) -> dict[str, Any]:
     except (Apf3dError, ValueError, TypeError) as exc:
         # invalid input of one problem: reported, never fatal for the whole benchmark
         return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
-                "status": "INVALID", "success": False, "error": str(exc),
+                "index": task.index, "status": "INVALID", "success": False, "error": str(exc),
                 "planning_time_s": None, "iterations": 0, "path": []}
     false_success = False
     if result.success:
-        recheck = validate_path(scene.robot, scene, result.path, RECHECK_RESOLUTION)
+        recheck = validate_path(scene.robot, scene, result.path, RECHECK_RESOLUTION,
+                                t=result.t)
         false_success = not recheck.valid
     return {
-        "set": scene.set_name or Path(task.file).stem, "name": scene.name,
+        "set": scene.set_name or Path(task.file).stem, "name": scene.name, "index": task.index,
         "status": result.status.value, "success": bool(result.success),
         "false_success": false_success,
         "collision": str(result.validation.collision) if result.validation.collision else None,
@@ -126,12 +127,19 @@ def run_benchmark(
     return [r for r in results if r is not None]
 
 
-def summarize(problems: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Per-set (and overall ``"all"``) solved %, times, path lengths and clearances."""
+def summarize(problems: Iterable[dict[str, Any]], split: int = 0) -> dict[str, dict[str, Any]]:
+    """Per-set (and overall ``"all"``) solved %, times, path lengths and clearances.
+
+    With ``split > 0`` there are also ``"all:tune"`` (problem index < split: the problems the
+    defaults were tuned on) and ``"all:held-out"`` (the rest) rows.
+    """
     groups: dict[str, list[dict[str, Any]]] = {}
     for p in problems:
         groups.setdefault(p["set"], []).append(p)
         groups.setdefault("all", []).append(p)
+        if split > 0:
+            part = "all:tune" if p.get("index", 0) < split else "all:held-out"
+            groups.setdefault(part, []).append(p)
     return {name: _summary(items) for name, items in groups.items()}
 
 
@@ -161,7 +169,8 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
             f"{'p95 ms':>9} {'path rad':>9} {'min clear mm':>12} {'escapes':>7} "
             f"{'false succ':>10}")
     lines = [head, "-" * len(head)]
-    order = sorted(k for k in summary if k != "all") + ["all"]
+    order = sorted(k for k in summary if not k.startswith("all")) + sorted(
+        k for k in summary if k.startswith("all"))
     for name in order:
         s = summary[name]
         n_valid = s["problems"] - s["invalid"]

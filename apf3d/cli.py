@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the nearest-point segments in the replay")
     p.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
                    help="override a planner option (repeatable), e.g. --set max_iterations=500")
+    p.add_argument("--trajectory", metavar="OUT.json",
+                   help="write the executable trajectory (simplified, smoothed, time-optimal "
+                        "within the joint limits, re-validated) sampled at --rate; with --html "
+                        "the replay plays it in real time")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="sampling rate of --trajectory (default 100 Hz)")
 
     b = sub.add_parser("bench", help="run problem-set/1 files and TOML scenes")
     b.add_argument("files", nargs="+")
@@ -50,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", help="write BENCH.json")
     b.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
     b.add_argument("--every", type=int, default=1, help="run every k-th problem")
+    b.add_argument("--split", type=int, default=0,
+                   help="also summarise problems with index < SPLIT (tuning) and >= SPLIT apart")
     b.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
 
     f = sub.add_parser("profile", help="time one full APF step")
@@ -136,8 +144,12 @@ def _plan(args: argparse.Namespace) -> int:
     from apf3d.planner import plan
     from apf3d.scene import load_scene
 
-    for out in (args.out, args.html, args.plot):
+    for out in (args.out, args.html, args.plot, args.trajectory):
         _check_writable(out)
+    if args.trajectory and not (args.rate > 0 and args.rate < float("inf")):
+        from apf3d.exceptions import InvalidParameter
+
+        raise InvalidParameter(f"--rate must be a positive number of Hz, got {args.rate}")
     scene = load_scene(args.scene)
     result = plan(scene, _parse_sets(args.set) or None)
     print(f"scene: {scene.name}  robot: {scene.robot.name}")
@@ -149,15 +161,38 @@ def _plan(args: argparse.Namespace) -> int:
         print(f"validation: {result.validation.collision}")
     if args.out:
         result.save(args.out)
+    trajectory = None
+    if args.trajectory and not result.success:
+        sys.stderr.write(f"apf3d: no trajectory written to {args.trajectory}: "
+                         "the plan did not succeed\n")
+    elif args.trajectory:
+        from apf3d.postprocess import TrajectoryError, make_trajectory
+
+        try:
+            trajectory = make_trajectory(scene.robot, scene, result, rate_hz=args.rate)
+        except TrajectoryError as exc:
+            sys.stderr.write(f"apf3d: error: no trajectory: {_one_line(exc)}\n")
+        else:
+            trajectory.to_json(args.trajectory, args.rate)
+            print(f"trajectory: {trajectory.duration:.3f} s at {args.rate:g} Hz "
+                  f"-> {args.trajectory}")
     if args.html:
         from apf3d.visualization import record_html
 
-        record_html(result, scene, args.html, visual=args.visual,
-                    control_points=args.control_points)
+        replay, times = result, None
+        if trajectory is not None:  # replay the executable motion in real time
+            import dataclasses
+
+            times, q, _, _ = trajectory.sample(args.rate)
+            replay = dataclasses.replace(result, path=q, t=times)
+        record_html(replay, scene, args.html, visual=args.visual,
+                    control_points=args.control_points, t=times)
     if args.plot:
         from apf3d.plots import plot_result
 
         plot_result(result, scene, args.plot)
+    if args.trajectory and trajectory is None:
+        return EXIT_UNSOLVED
     return EXIT_OK if result.success else EXIT_UNSOLVED
 
 
@@ -178,7 +213,7 @@ def _bench(args: argparse.Namespace) -> int:
         tasks = _select(bench.list_tasks(args.files, planner, options), args.limit, args.every)
         with bench.make_executor(args.workers) or _NullContext() as ex:
             problems = bench.run_benchmark(tasks, ex, bench.progress_bar())
-        summary = bench.summarize(problems)
+        summary = bench.summarize(problems, args.split)
         print(bench.format_table(summary, planner))
         out["runs"][planner] = {"problems": problems, "summary": summary}
     if len(planners) > 1:

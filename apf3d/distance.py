@@ -186,15 +186,17 @@ class DistanceModel:
         if not self._moving or t == self.time:
             return
         self.time = t
-        objs = self.geom_model.geometryObjects
         for k in self._moving:
-            obs = self.obstacles[k]
-            pose = obs.placement_at(t)
-            g = self._obstacle_geoms[k]
-            objs[g].placement = pose
-            self._obs_center[k] = pose.act(_aabb_center(objs[g].geometry)) \
-                if obs.type == "mesh" else pose.translation
-            self._obs_rot[k] = pose.rotation
+            self.place_obstacle(k, self.obstacles[k].placement_at(t))
+
+    def place_obstacle(self, k: int, pose: pin.SE3) -> None:
+        """Move obstacle ``k`` (index in the obstacle list) to the world pose ``pose``."""
+        objs = self.geom_model.geometryObjects
+        g = self._obstacle_geoms[k]
+        objs[g].placement = pose
+        self._obs_center[k] = pose.act(_aabb_center(objs[g].geometry)) \
+            if self.obstacles[k].type == "mesh" else pose.translation
+        self._obs_rot[k] = pose.rotation
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
@@ -212,20 +214,23 @@ class DistanceModel:
         j = self._rob_joint
         return np.einsum("nij,nj->ni", rot[j], self._rob_center) + trans[j]
 
-    def contacts(self, rot: np.ndarray, trans: np.ndarray) -> Contacts:
+    def contacts(self, rot: np.ndarray, trans: np.ndarray, within: float | None = None
+                 ) -> Contacts:
         """Nearest points of every pair whose bounding spheres come within the influence distance.
 
-        Call :meth:`update` first; ``rot, trans`` come from :meth:`joint_poses`.
+        Call :meth:`update` first; ``rot, trans`` come from :meth:`joint_poses`. ``within`` (m)
+        replaces both influence distances (a small value makes a cheap collision check).
         """
         centers = self.robot_sphere_centers(rot, trans)
-        env_sel, lower = self._env_candidates(centers)
-        self_sel = self._self_candidates(centers)
+        env_sel, lower = self._env_candidates(centers, within)
+        self_sel = self._self_candidates(centers, within)
         pairs = np.concatenate([self._env_pairs[env_sel], self._self_pairs[self_sel]])
         if pairs.size:
             pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
         return self._narrow_phase(pairs, int(env_sel.size), lower)
 
-    def _env_candidates(self, centers: np.ndarray) -> tuple[np.ndarray, float]:
+    def _env_candidates(self, centers: np.ndarray, within: float | None = None
+                        ) -> tuple[np.ndarray, float]:
         if self._env_pairs.size == 0:
             return self._env_pairs, float("inf")
         diff = centers[:, None, :] - self._obs_center[None, :, :]
@@ -235,16 +240,17 @@ class DistanceModel:
             local = np.abs(np.einsum("oji,roj->roi", self._obs_rot, diff)) - self._obs_half
             np.maximum(local, 0.0, out=local)
         bound = (np.sqrt(np.einsum("roi,roi->ro", local, local)) - self._env_radius).ravel()
-        near = bound <= self.influence_distance
+        near = bound <= (self.influence_distance if within is None else within)
         far = bound[~near]
         return np.flatnonzero(near), float(far.min()) if far.size else float("inf")
 
-    def _self_candidates(self, centers: np.ndarray) -> np.ndarray:
+    def _self_candidates(self, centers: np.ndarray, within: float | None = None) -> np.ndarray:
         if self._self_pairs.size == 0:
             return self._self_pairs
         diff = centers[self._self_a] - centers[self._self_b]
         bound = np.sqrt(np.einsum("ij,ij->i", diff, diff)) - self._self_radius
-        return np.flatnonzero(bound <= self.self_influence_distance)
+        limit = self.self_influence_distance if within is None else within
+        return np.flatnonzero(bound <= limit)
 
     def _narrow_phase(self, pairs: np.ndarray, n_env: int, lower: float) -> Contacts:
         n = pairs.size

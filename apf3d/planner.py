@@ -55,6 +55,10 @@ class PlannerOptions:
     Attributes:
         control_points: ``"nearest"`` or ``"paper"`` (see the module docstring).
         attractive_gain: K_att of eq. 1.
+        joint_attractive_gain: for joint goals, a joint-space term ``1/2 K_q |q - q_goal|^2``
+            added to the workspace attraction: the workspace points pin the configuration down
+            only weakly near the goal (a wrist rotation barely moves them), so without it the
+            last centimetres converge slowly; 0 disables (the paper's pure workspace field).
         conic_distance: d* (m): quadratic attraction inside, conic beyond.
         repulsive_gain: K_rep of eq. 5.
         influence_distance: Q* (m) of eq. 5.
@@ -96,6 +100,7 @@ class PlannerOptions:
 
     control_points: str = "nearest"
     attractive_gain: float = 1.0
+    joint_attractive_gain: float = 0.3
     conic_distance: float = 0.3
     repulsive_gain: float = 0.0005
     influence_distance: float = 0.1
@@ -145,7 +150,8 @@ class PlannerOptions:
             if getattr(self, name) <= 0:
                 raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)!r}")
         self._check_escapes()
-        for name in ("repulsive_gain", "self_repulsive_gain", "self_influence_distance",
+        for name in ("joint_attractive_gain", "repulsive_gain", "self_repulsive_gain",
+                     "self_influence_distance",
                      "stall_step", "joint_limit_margin", "joint_limit_gain",
                      "goal_repulsion_scaling", "goal_repulsion_distance",
                      "connect_clearance"):
@@ -350,6 +356,10 @@ class PotentialField:
         if self.virtual_obstacles:
             f_virt, u_virt = self._virtual_obstacle_force(q)
             f_lim, u_lim = f_lim + f_virt, u_lim + u_virt
+        if self.goal.q is not None and self.virtual_target is None and opts.joint_attractive_gain:
+            err = q - self.goal.q
+            f_lim = f_lim - opts.joint_attractive_gain * err
+            u_lim += 0.5 * opts.joint_attractive_gain * float(err @ err)
         state = FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
                            goal_distance, contacts)
         return state, points
@@ -399,7 +409,8 @@ class PotentialField:
 
         With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
         (each sample becomes a path row). A sample closer than ``margin`` (m) counts as a
-        collision.
+        collision. Only pairs that can come within ``margin`` are computed, so the clearances
+        returned are lower bounds (exact below ``margin``): a cheap collision check.
         """
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
         order = _bisection_order(n)
@@ -411,7 +422,7 @@ class PotentialField:
                 dm.set_time(t0 + (k + 1) * self.options.dt)
             q = qa + (qb - qa) * ((k + 1) / n)
             dm.update(q)
-            contacts = dm.contacts(*dm.joint_poses())
+            contacts = dm.contacts(*dm.joint_poses(), within=margin + 1e-9)
             if contacts.distance.size and contacts.distance.min() <= margin:
                 return None
             clear[k] = contacts.clearance
@@ -756,10 +767,9 @@ class _Bidirectional:
         fwd._close("apf")
         first = len(trace.path) - 1
         qa, qb = fwd.q, self.bwd.q
-        n = len(clear)
-        for k in range(n - 1):
-            trace.path.append(qa + (qb - qa) * ((k + 1) / n))
-            trace.clearance.append(float(clear[k]))
+        for qk in _segment_rows(fwd.field, qa, qb, len(clear))[:-1]:
+            trace.path.append(qk)
+            trace.clearance.append(float("nan"))
             trace.potential.append(float("nan"))
             trace.goal_distance.append(float("nan"))
         trace.segments.append(("connect", first, len(trace.path)))
@@ -812,16 +822,25 @@ def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.
     if clear is None:
         return False
     first = len(trace.path) - 1
-    n = len(clear)
-    for k in range(n):
-        qk = goal.copy() if k == n - 1 else q + (goal - q) * ((k + 1) / n)
+    rows = _segment_rows(field, q, goal, len(clear))
+    for k, qk in enumerate(rows):
+        qk = goal.copy() if k == len(rows) - 1 else qk
         trace.path.append(qk)
-        trace.clearance.append(float(clear[k]))
+        trace.clearance.append(float("nan"))
         trace.potential.append(float("nan"))
         trace.goal_distance.append(float(np.max(np.abs(goal - qk))))
     trace.segments.append(("connect", first, len(trace.path) - 1))
     _fill_potential(field, trace, first + 1, dt)
     return True
+
+
+def _segment_rows(field: PotentialField, qa: np.ndarray, qb: np.ndarray, n_checks: int
+                  ) -> list[np.ndarray]:
+    """Rows of a checked straight segment (``qb`` last): one per check with moving obstacles
+    (each row is a clock tick the check was made at), else ``max_step`` apart."""
+    n = n_checks if field.dynamic else max(
+        1, int(np.ceil(np.max(np.abs(qb - qa)) / field.options.max_step)))
+    return [qa + (qb - qa) * ((k + 1) / n) for k in range(n)]
 
 
 def _connect_margin(field: PotentialField, qa: np.ndarray, qb: np.ndarray) -> float:
@@ -834,10 +853,12 @@ def _connect_margin(field: PotentialField, qa: np.ndarray, qb: np.ndarray) -> fl
 
 
 def _fill_potential(field: PotentialField, trace: _Trace, first: int, dt: float) -> None:
+    """Potential and exact clearance of the rows from ``first`` on (at their times)."""
     for i in range(first, len(trace.path)):
         field.set_time(i * dt)
         state, _ = field.evaluate(trace.path[i])
         trace.potential[i] = state.potential
+        trace.clearance[i] = state.clearance
 
 
 def _fill_records(field: PotentialField, trace: _Trace, first: int) -> None:
