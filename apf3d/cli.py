@@ -76,9 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--html", required=True, help="HTML file to write")
     sh.add_argument("--visual", action="store_true", help="visual meshes instead of collision")
 
-    fg = sub.add_parser("figure", help="draw a planar scene run like the paper's Fig. 6-8")
+    fg = sub.add_parser("figure", help="the paper's figures for a scene (Fig. 1/5, 3/4, 6-8)")
     fg.add_argument("scene")
     fg.add_argument("--out", required=True, help="PNG file")
+    fg.add_argument("--kind", default="run", choices=["run", "cspace", "potentials", "result"],
+                    help="run: end-effector trajectory and arm sweep (Fig. 6-8, planar); cspace: "
+                         "C-space obstacle map with the path (Fig. 1, 5); potentials: the "
+                         "potential surfaces (Fig. 3, 4); result: clearance/potential/joints")
+    fg.add_argument("--resolution", type=int, default=120, help="grid cells per axis")
     return parser
 
 
@@ -279,14 +284,26 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _figure(args: argparse.Namespace) -> int:
+    from apf3d import plots
     from apf3d.planner import plan
     from apf3d.plots import plot_planar_run
     from apf3d.scene import load_scene
 
     _check_writable(args.out)
+    if args.resolution < 4:
+        from apf3d.exceptions import InvalidParameter
+
+        raise InvalidParameter(f"--resolution must be >= 4, got {args.resolution}")
     scene = load_scene(args.scene)
     result = plan(scene)
-    plot_planar_run(result, scene, args.out)
+    if args.kind == "run":
+        plot_planar_run(result, scene, args.out)
+    elif args.kind == "cspace":
+        plots.plot_cspace_map(scene, resolution=args.resolution, out=args.out, result=result)
+    elif args.kind == "potentials":
+        plots.plot_potential_surfaces(scene, out=args.out, resolution=args.resolution)
+    else:
+        plots.plot_result(result, scene, args.out)
     print(f"{scene.name}: {result.status.value}, min clearance {result.min_clearance * 1e3:.1f} mm"
           f" -> {args.out}")
     return EXIT_OK if result.success else EXIT_UNSOLVED
