@@ -208,16 +208,20 @@ def _num(x: float | None, digits: int) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def progress_bar(stream: TextIO = sys.stderr) -> Callable[[int, int], None]:
-    """A text progress bar on ``stream``."""
+def progress_bar(stream: TextIO | None = None) -> Callable[[int, int], None]:
+    """A text progress bar on ``stream`` (default: the current ``sys.stderr``); redrawn in place
+    on a terminal, else printed at every tenth of the way."""
 
     def show(done: int, total: int) -> None:
+        out = stream if stream is not None else sys.stderr
+        tty = out.isatty()
+        if not tty and done != total and done % max(1, total // 10):
+            return
         width = 30
         filled = int(width * done / max(total, 1))
-        stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-        if done == total:
-            stream.write("\n")
-        stream.flush()
+        out.write(f"{chr(13) if tty else ''}[{'#' * filled}{'.' * (width - filled)}] "
+                  f"{done}/{total}{'' if tty and done != total else chr(10)}")
+        out.flush()
 
     return show
 

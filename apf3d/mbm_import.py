@@ -41,7 +41,6 @@ import os
 import pathlib
 import re
 import tarfile
-import tempfile
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from types import ModuleType
 from typing import Any
 
 from apf3d.exceptions import RobotNotFound, SceneError
+from apf3d.result import write_text_atomic
 
 __all__ = ["FORMAT", "ROBOTS", "SOURCE", "RobotSpec", "convert_mbm"]
 
@@ -513,13 +513,5 @@ def _compose(
 
 
 def _write_atomic(path: pathlib.Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``text`` to ``path`` atomically (see :func:`apf3d.result.write_text_atomic`)."""
+    write_text_atomic(path, text)

@@ -79,7 +79,6 @@ import io
 import json
 import math
 import os
-import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +87,7 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import Apf3dError, DimensionMismatch, InvalidParameter
+from apf3d.result import write_text_atomic
 
 __all__ = [
     "DEFAULT_ACCELERATION_LIMITS",
@@ -430,24 +430,8 @@ def _split_seconds(t: float) -> tuple[int, int]:
 
 
 def _atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    target = Path(os.fspath(path))
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-    # os.open with 0o666 honours the umask, unlike tempfile.mkstemp (always 0o600).
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return target
+    """Write ``text`` to ``path`` atomically (see :func:`apf3d.result.write_text_atomic`)."""
+    return write_text_atomic(path, text)
 
 
 # --------------------------------------------------------------------------------------------

@@ -45,6 +45,7 @@ import umsgpack
 from numpy.typing import ArrayLike
 
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+from apf3d.result import write_text_atomic
 
 with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.ioloop
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -697,18 +698,9 @@ def _render_page(title: str, commands: list[bytes], target: np.ndarray, duration
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory."""
+    """Write ``text`` to ``path`` atomically, creating the parent folders."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, text)
 
 
 def _prepare_motion(

@@ -206,12 +206,26 @@ def test_format_table_names_every_set(serial: list[dict[str, Any]]) -> None:
     assert "void" in only_invalid and " - " in only_invalid  # no times: dashes
 
 
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
 def test_progress_bar() -> None:
-    out = io.StringIO()
+    out = _Tty()
     show = bench.progress_bar(out)
     show(1, 2)
     show(2, 2)
     assert out.getvalue() == f"\r[{'#' * 15}{'.' * 15}] 1/2\r[{'#' * 30}] 2/2\n"
+
+
+def test_progress_bar_off_a_terminal_prints_tenths() -> None:
+    out = io.StringIO()
+    show = bench.progress_bar(out)
+    for done in range(1, 101):
+        show(done, 100)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 10 and lines[-1].endswith("100/100")
 
 
 def test_make_executor() -> None:
