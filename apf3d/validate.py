@@ -8,6 +8,7 @@ between two checks, and runs boolean collision checks (environment and self).
 
 from __future__ import annotations
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -51,6 +52,10 @@ class CollisionChecker:
                 self.geom_model.addCollisionPair(pin.CollisionPair(a, b))
                 self._is_self.append(True)
         self.geom_data = pin.GeometryData(self.geom_model)
+        for request in self.geom_data.collisionRequests:
+            # a cached GJK guess makes a reused checker answer differently from a fresh one
+            # within ~1e-6 m of contact: every check starts from the same guess instead
+            request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
         # coal's dynamic AABB tree: the same answers as checking every pair (tests compare
         # them), about 8x faster for the Panda among ten obstacles.
         self._broad = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
