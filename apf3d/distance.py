@@ -177,6 +177,11 @@ class DistanceModel:
         self._self_radius = self._rob_radius[self._self_a] + self._rob_radius[self._self_b]
 
     @property
+    def self_pair_indices(self) -> np.ndarray:
+        """Indices of the robot-robot pairs among the collision pairs."""
+        return self._self_pairs
+
+    @property
     def has_moving_obstacles(self) -> bool:
         """True when some obstacle moves."""
         return bool(self._moving)

@@ -55,13 +55,12 @@ def repulsive(
 
     Args:
         distance: (P,) signed distances (m).
-        gain: K_rep.
+        gain: K_rep, scalar or per pair.
         influence: Q* (m), scalar or per pair.
     """
     d = np.maximum(distance, MIN_DISTANCE)
-    inside = distance <= influence
-    inv = np.where(inside, 1.0 / d - 1.0 / influence, 0.0)
-    return gain * inv / d**2, float(0.5 * gain * np.dot(inv, inv))
+    inv = np.maximum(1.0 / d - 1.0 / influence, 0.0)  # 0 outside Q*
+    return gain * inv / d**2, float(0.5 * np.sum(gain * inv * inv))
 
 
 def joint_limit(

@@ -223,6 +223,12 @@ class PotentialField:
         self._att_goal = self._goal_positions(goal)
         self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
         self._ee_data = robot.model.createData()
+        # per collision pair of the distance model: K_rep and Q* (environment or self)
+        is_self = np.zeros(len(self.distance.geom_model.collisionPairs), dtype=bool)
+        is_self[self.distance.self_pair_indices] = True
+        self._pair_gain = np.where(is_self, options.self_repulsive_gain, options.repulsive_gain)
+        self._pair_influence = np.where(is_self, options.self_influence_distance,
+                                        options.influence_distance)
         #: A temporary end-effector attractor (escape strategy), with its gain.
         self.virtual_target: np.ndarray | None = None
         self.virtual_gain = options.attractive_gain
@@ -367,18 +373,15 @@ class PotentialField:
     def _repulsion(self, q: np.ndarray, c: Contacts, goal_distance: float
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Forces, application points and joints of the repulsion, and its potential."""
-        opts = self.options
-        gain = np.where(c.is_self, opts.self_repulsive_gain, opts.repulsive_gain)
-        influence = np.where(c.is_self, opts.self_influence_distance, opts.influence_distance)
-        mag, u_rep = fields.repulsive(c.distance, 1.0, influence)
         scale = self._goal_scale(q, goal_distance)
-        mag = mag * gain * scale
+        mag, u_rep = fields.repulsive(c.distance, self._pair_gain[c.pair] * scale,
+                                      self._pair_influence[c.pair])
         force = mag[:, None] * c.normal
         selfs = np.flatnonzero(c.is_self)
         points = np.concatenate([c.point, c.other[selfs]])
         forces = np.concatenate([force, -force[selfs]])
         joints = np.concatenate([c.joint, c.other_joint[selfs]])
-        return forces, points, joints, float(u_rep * opts.repulsive_gain * scale)
+        return forces, points, joints, u_rep
 
     def _goal_scale(self, q: np.ndarray, goal_distance: float) -> float:
         """Repulsion factor that vanishes at the goal (1 far from it)."""

@@ -97,3 +97,38 @@ def test_joint_moment_matches_frame_jacobians(panda):
     got = fields.joint_moment(np.asarray(data.J), _support_mask(model), np.array(points),
                               forces, joints)
     np.testing.assert_allclose(got, expected, atol=1e-10)
+
+
+@pytest.mark.parametrize("goal_kind", ["joint", "position"])
+def test_total_moment_is_minus_gradient_of_total_potential(panda, goal_kind):
+    """The planner's M (attraction, repulsion incl. self, limits, joint attraction) is -dU/dq."""
+    from apf3d.planner import PlannerOptions, PotentialField
+    from apf3d.scene import Goal, Obstacle
+
+    rng = np.random.default_rng(7)
+    obstacles = [Obstacle(name=f"s{i}", type="sphere", position=p, radius=0.05)
+                 for i, p in enumerate(rng.uniform([0.2, -0.4, 0.2], [0.6, 0.4, 0.8], (6, 3)))]
+    if goal_kind == "joint":
+        goal = Goal(q=panda.q0 + 0.6)
+    else:
+        goal = Goal(position=np.array([0.4, 0.3, 0.5]),
+                    orientation_xyzw=np.array([1.0, 0.0, 0.0, 0.0]))
+    opts = PlannerOptions(influence_distance=0.25, goal_repulsion_scaling=0.0,
+                          goal_repulsion_distance=0.0, self_influence_distance=0.05,
+                          self_repulsive_gain=1e-3, joint_limit_margin=0.3)
+    field = PotentialField(panda, obstacles, goal, opts)
+    checked = 0
+    while checked < 3:
+        q = np.clip(panda.q0 + rng.normal(size=7) * 0.3, panda.lower + 0.05, panda.upper - 0.05)
+        state, _ = field.evaluate(q)
+        if state.contacts.pair.size == 0 or state.contacts.distance.min() < 0.01:
+            continue  # inside an obstacle the barrier is flat (D clamped): not differentiable
+        checked += 1
+        eps = 1e-6
+        grad = np.zeros(7)
+        for k in range(7):
+            dq = np.zeros(7)
+            dq[k] = eps
+            grad[k] = (field.evaluate(q + dq)[0].potential
+                       - field.evaluate(q - dq)[0].potential) / (2 * eps)
+        np.testing.assert_allclose(state.moment, -grad, rtol=1e-4, atol=1e-6)
