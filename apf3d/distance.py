@@ -14,7 +14,7 @@ Jacobians (``data.J``): column ``k`` of ``J_p`` is ``v_k + w_k x p`` for the joi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import coal
 import numpy as np
@@ -26,8 +26,7 @@ from apf3d.scene import Obstacle
 CONTROL_POINT_MODES = ("nearest", "paper")
 
 
-@dataclass(frozen=True)
-class Contacts:
+class Contacts(NamedTuple):
     """Nearest points of the pairs inside the influence distance at one configuration.
 
     Attributes:
@@ -259,17 +258,11 @@ class DistanceModel:
 
     def _narrow_phase(self, pairs: np.ndarray, n_env: int, lower: float) -> Contacts:
         n = pairs.size
-        dist = np.empty(n)
-        p1 = np.empty((n, 3))
-        p2 = np.empty((n, 3))
         gm, gd = self.geom_model, self.geom_data
-        results = []
-        for i, k in enumerate(pairs.tolist()):
-            res = pin.computeDistance(gm, gd, k)
-            dist[i] = res.min_distance
-            p1[i] = res.getNearestPoint1()
-            p2[i] = res.getNearestPoint2()
-            results.append(res)
+        results = [pin.computeDistance(gm, gd, k) for k in pairs.tolist()]
+        dist = np.array([r.min_distance for r in results])
+        p1 = np.array([r.getNearestPoint1() for r in results]).reshape(n, 3)
+        p2 = np.array([r.getNearestPoint2() for r in results]).reshape(n, 3)
         normal = p1 - p2
         length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
         for i in np.flatnonzero(dist < 1e-6).tolist():

@@ -75,8 +75,8 @@ def joint_limit(
         margin: rho (rad), the barrier acts within this distance of a limit.
         gain: K_lim.
     """
-    if margin <= 0 or gain <= 0 or (np.min(q - lower) >= margin and np.min(upper - q) >= margin):
-        return np.zeros_like(q), 0.0
+    if margin <= 0 or gain <= 0 or ((q - lower).min() >= margin and (upper - q).min() >= margin):
+        return np.zeros(q.shape), 0.0
     d_lo = np.maximum(q - lower, MIN_DISTANCE)
     d_hi = np.maximum(upper - q, MIN_DISTANCE)
     inv_lo = np.where(d_lo < margin, 1.0 / d_lo - 1.0 / margin, 0.0)

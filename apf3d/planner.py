@@ -30,7 +30,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -180,8 +180,7 @@ class PlannerOptions:
         return dataclasses.replace(base or cls(), **values)
 
 
-@dataclass(frozen=True)
-class FieldState:
+class FieldState(NamedTuple):
     """The field at one configuration.
 
     Attributes:
@@ -323,7 +322,7 @@ class PotentialField:
     def goal_distance(self, q: np.ndarray, points: np.ndarray) -> float:
         """Joint goals: |q - q_goal|_inf (rad); position goals: end-effector distance (m)."""
         if self.goal.q is not None:
-            return float(np.max(np.abs(q - self.goal.q)))
+            return float(np.abs(q - self.goal.q).max())
         return float(np.linalg.norm(points[0] - self._att_goal[0]))
 
     def reached(self, q: np.ndarray, state: FieldState, points: np.ndarray | None = None) -> bool:
@@ -400,7 +399,7 @@ class PotentialField:
         potential (a backtracking line search), so the descent settles instead of oscillating.
         """
         dq = (self.options.step_gain * scale) * state.moment
-        size = float(np.max(np.abs(dq))) if dq.size else 0.0
+        size = float(np.abs(dq).max()) if dq.size else 0.0
         if size > self.options.max_step * scale:
             dq *= self.options.max_step * scale / size
         return np.clip(q + dq, self.lower, self.upper)
