@@ -100,9 +100,11 @@ def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
 
         return plan_hybrid(scene, options or None)
     if planner == "rrtconnect":
+        from apf3d.hybrid import SAMPLING_RESOLUTION
         from apf3d.sampling import plan_rrtconnect
 
-        return plan_rrtconnect(scene, seed=int(options.get("seed", 0)))
+        return plan_rrtconnect(scene, seed=int(options.get("seed", 0)),
+                               resolution=SAMPLING_RESOLUTION)
     raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 

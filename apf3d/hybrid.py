@@ -20,8 +20,13 @@ from apf3d.result import PlanResult
 from apf3d.scene import Scene
 from apf3d.validate import CollisionChecker, validate_path
 
-#: APF iterations before the hybrid planner switches to RRTConnect.
-HYBRID_APF_ITERATIONS = 800
+#: APF iterations before the hybrid planner switches to RRTConnect (the APF's own default, so
+#: the hybrid solves at least what the APF solves).
+HYBRID_APF_ITERATIONS = 3000
+#: Motion-check resolution (rad) of the RRTConnect part: half of validate_path's, so its long
+#: straight edges also pass a re-check at half the validation step (at 0.01 rad an edge that
+#: grazes an obstacle can slip between two checks).
+SAMPLING_RESOLUTION = 0.005
 
 
 def plan_hybrid(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None = None, *,
@@ -48,7 +53,8 @@ def plan_hybrid(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None
 
     resume = _resume_row(scene, apf)
     sub = dataclasses.replace(scene, start=apf.path[resume].copy())
-    rrt = plan_rrtconnect(sub, time_limit=time_limit, seed=seed)
+    rrt = plan_rrtconnect(sub, time_limit=time_limit, seed=seed,
+                          resolution=SAMPLING_RESOLUTION)
     return _stitch(scene, apf, resume, rrt)
 
 
