@@ -322,7 +322,7 @@ def _get(node: Any, key: str, file: str, path: str, kind: type | tuple[type, ...
 def _kind_name(kind: type | tuple[type, ...]) -> str:
     """Name a type (or tuple of types) for error messages."""
     kinds = kind if isinstance(kind, tuple) else (kind,)
-    names = {list: "list", Mapping: "mapping", str: "string"}
+    names: dict[Any, str] = {list: "list", Mapping: "mapping", str: "string"}
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 

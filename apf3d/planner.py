@@ -418,9 +418,8 @@ class PotentialField:
         order = _bisection_order(n)
         clear = np.empty(n)
         dm = self.distance
-        timed = t0 is not None and self.dynamic
         for k in order:
-            if timed:
+            if t0 is not None and self.dynamic:
                 dm.set_time(t0 + (k + 1) * self.options.dt)
             q = qa + (qb - qa) * ((k + 1) / n)
             dm.update(q)

@@ -457,16 +457,17 @@ def _obstacle_distance_2d(obs: Any, place: Any, p: np.ndarray, z: float = 0.0
 def _goal_point(scene: Scene) -> np.ndarray:
     if scene.goal.position is not None:
         return np.asarray(scene.goal.position, dtype=float)
+    assert scene.goal.q is not None  # a goal is a position or a configuration
     return scene.robot.end_effector_position(scene.goal.q)
 
 
 def _default_extent(scene: Scene, goal: np.ndarray, pad: float = 0.5
                     ) -> tuple[float, float, float, float]:
-    pts = [goal[:2], np.zeros(2), scene.robot.end_effector_position(scene.start)[:2]]
+    corners = [goal[:2], np.zeros(2), scene.robot.end_effector_position(scene.start)[:2]]
     for obs in scene.obstacles:
         size = obs.radius if obs.type != "box" else float(np.linalg.norm(obs.half_extents[:2]))
-        pts += [obs.position[:2] - size, obs.position[:2] + size]
-    pts = np.array(pts)
+        corners += [obs.position[:2] - size, obs.position[:2] + size]
+    pts = np.array(corners)
     lo, hi = pts.min(0) - pad, pts.max(0) + pad
     return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 

@@ -528,7 +528,7 @@ def _make_trajectory(
                 robot, obstacles, path, tag, simplify=simplify, smooth=smooth, seed=seed,
                 clearance=margin, corner_radius=corner_radius, resolution=resolution)
     candidates.append(("raw", lambda: path))
-    failures = []
+    failures: list[str] = []
     for stage, build in candidates:
         geometric = build()
         traj, reason, duration = _timed_candidate(
@@ -769,7 +769,7 @@ def format_comparison(rows: list[dict[str, Any]]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m apf3d.postprocess FILE.json [...] [--every K]``: print the comparison."""
     parser = argparse.ArgumentParser(prog="python -m apf3d.postprocess",
-                                     description=compare_on_problems.__doc__.split("\n")[0])
+                                     description=(compare_on_problems.__doc__ or "").split("\n")[0])
     parser.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
     parser.add_argument("--every", type=int, default=10, help="every k-th problem per file")
     parser.add_argument("--limit", type=int, default=0, help="at most N problems per file")

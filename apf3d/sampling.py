@@ -284,7 +284,7 @@ def _import_ompl() -> tuple[Any, Any, Any]:
 def _motion_validator_class() -> type:
     ob, _, _ = _import_ompl()
 
-    class ExactMotionValidator(ob.MotionValidator):
+    class ExactMotionValidator(ob.MotionValidator):  # type: ignore[name-defined]
         """Checks a motion at the configurations :func:`validate_path` would check."""
 
         def __init__(self, si: Any, checker: CollisionChecker, nq: int, resolution: float
