@@ -84,6 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
                          "C-space obstacle map with the path (Fig. 1, 5); potentials: the "
                          "potential surfaces (Fig. 3, 4); result: clearance/potential/joints")
     fg.add_argument("--resolution", type=int, default=120, help="grid cells per axis")
+
+    st = sub.add_parser("stress", help="plan random scenes and re-check every success")
+    st.add_argument("--robot", default="planar3", choices=["panda", "ur5", "planar3"])
+    st.add_argument("--scenes", type=int, default=100, help="number of random scenes")
+    st.add_argument("--seed", type=int, default=0, help="generator seed (>= 0)")
+    st.add_argument("--workers", type=int, default=1, help="processes")
+    st.add_argument("--out", help="write STRESS.json")
+    st.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
+                    help="override a planner option (repeatable), e.g. --set max_iterations=300")
     return parser
 
 
@@ -100,7 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write("apf3d: error: a command is required (plan, bench, profile, ...)\n")
         return EXIT_INVALID
     handlers = {"plan": _plan, "bench": _bench, "profile": _profile,
-                "import-mbm": _import_mbm, "figure": _figure, "show": _show}
+                "import-mbm": _import_mbm, "figure": _figure, "show": _show,
+                "stress": _stress}
     try:
         return int(handlers[args.command](args))
     except Apf3dError as exc:
@@ -307,6 +317,22 @@ def _figure(args: argparse.Namespace) -> int:
     print(f"{scene.name}: {result.status.value}, min clearance {result.min_clearance * 1e3:.1f} mm"
           f" -> {args.out}")
     return EXIT_OK if result.success else EXIT_UNSOLVED
+
+
+def _stress(args: argparse.Namespace) -> int:
+    """Random scenes, planned and re-checked; exit 1 on any false success or crash."""
+    from apf3d import stress
+    from apf3d.bench import progress_bar
+    from apf3d.result import write_json_atomic
+
+    _check_writable(args.out)
+    report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,
+                               options=_parse_sets(args.set), progress=progress_bar())
+    print(stress.format_table(report))
+    if args.out:
+        write_json_atomic(args.out, report)
+    summary = report["summary"]
+    return EXIT_UNSOLVED if summary["false_successes"] or summary["crashes"] else EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -494,7 +494,8 @@ def plan(
     from apf3d.validate import check_endpoints, validate_path
 
     robot = scene.robot
-    start = robot.check_configuration(scene.start, "start")
+    scene = _checked_scene(scene)
+    start = scene.start
     check_endpoints(scene)
     t0 = time.perf_counter()
     field = PotentialField(robot, scene.obstacles, scene.goal, opts)
@@ -519,6 +520,49 @@ def plan(
         events=tuple(descent.events),
         t=times,
     )
+
+
+def _checked_scene(scene: Scene) -> Scene:
+    """A scene built in Python gets the checks a scene file gets (start, goal, obstacles)."""
+    robot = scene.robot
+    start = robot.check_configuration(scene.start, "start")
+    goal = scene.goal
+    if (goal.q is None) == (goal.position is None):
+        raise InvalidParameter("goal: give exactly one of goal.q and goal.position")
+    if goal.q is not None:
+        goal = dataclasses.replace(goal, q=robot.check_configuration(goal.q, "goal.q"))
+    else:
+        goal = dataclasses.replace(goal, position=_finite_vector(goal.position, 3,
+                                                                 "goal.position"))
+        if goal.orientation_xyzw is not None:
+            quat = _finite_vector(goal.orientation_xyzw, 4, "goal.orientation_xyzw")
+            if np.linalg.norm(quat) < 1e-9:
+                raise InvalidParameter("goal.orientation_xyzw is a zero quaternion")
+    for obs in scene.obstacles:
+        _check_obstacle(obs)
+    return dataclasses.replace(scene, start=start, goal=goal)
+
+
+def _finite_vector(value: Any, n: int, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameter(f"{what} must be {n} numbers, got {value!r}") from exc
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise InvalidParameter(f"{what} must be {n} finite numbers, got {value!r}")
+    return arr
+
+
+def _check_obstacle(obs: Any) -> None:
+    _finite_vector(obs.position, 3, f"obstacle {obs.name}: position")
+    sizes = {"sphere": ("radius",), "box": ("half_extents",), "cylinder": ("radius", "length"),
+             "capsule": ("radius", "length"), "mesh": ()}.get(obs.type)
+    if sizes is None:
+        raise InvalidParameter(f"obstacle {obs.name}: unknown type {obs.type!r}")
+    for key in sizes:
+        value = np.asarray(getattr(obs, key), dtype=float)
+        if not np.all(np.isfinite(value)) or np.any(value <= 0):
+            raise InvalidParameter(f"obstacle {obs.name}: {key} must be positive, got {value}")
 
 
 def _make_descent(field: PotentialField, scene: Scene, start: np.ndarray,
