@@ -114,19 +114,27 @@ def run_benchmark(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run the tasks (in order of the result list), optionally on an executor."""
-    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    return map_ordered(run_task, tasks, executor, progress)
+
+
+def map_ordered(fn: Callable[[Any], Any], items: Sequence[Any],
+                executor: cf.Executor | None = None,
+                progress: Callable[[int, int], None] | None = None) -> list[Any]:
+    """``[fn(x) for x in items]``, in order, in this process or on an executor, reporting
+    progress as results come in."""
+    results: list[Any] = [None] * len(items)
     if executor is None:
-        for i, task in enumerate(tasks):
-            results[i] = run_task(task)
+        for i, item in enumerate(items):
+            results[i] = fn(item)
             if progress:
-                progress(i + 1, len(tasks))
-    else:
-        futures = {executor.submit(run_task, t): i for i, t in enumerate(tasks)}
-        for done, fut in enumerate(cf.as_completed(futures), 1):
-            results[futures[fut]] = fut.result()
-            if progress:
-                progress(done, len(tasks))
-    return [r for r in results if r is not None]
+                progress(i + 1, len(items))
+        return results
+    futures = {executor.submit(fn, item): i for i, item in enumerate(items)}
+    for done, fut in enumerate(cf.as_completed(futures), 1):
+        results[futures[fut]] = fut.result()
+        if progress:
+            progress(done, len(items))
+    return results
 
 
 def summarize(problems: Iterable[dict[str, Any]], split: int = 0) -> dict[str, dict[str, Any]]:

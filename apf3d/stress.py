@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from apf3d.bench import map_ordered
 from apf3d.exceptions import Apf3dError, InvalidParameter
 
 #: Robots ``apf3d stress`` knows.
@@ -352,22 +353,11 @@ def run_stress(
     t0 = time.perf_counter()
     cases = generate(robot, scenes, seed)
     jobs = [(c.scene, opts) for c in cases]
-    results: list[dict[str, Any] | None] = [None] * len(jobs)
     own = None
     if executor is None and workers > 1:
         executor = own = cf.ProcessPoolExecutor(max_workers=workers)
     try:
-        if executor is None:
-            for i, job in enumerate(jobs):
-                results[i] = _run_one(job)
-                if progress:
-                    progress(i + 1, len(jobs))
-        else:
-            futures = {executor.submit(_run_one, job): i for i, job in enumerate(jobs)}
-            for done, fut in enumerate(cf.as_completed(futures), 1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(jobs))
+        results: list[dict[str, Any] | None] = map_ordered(_run_one, jobs, executor, progress)
     finally:
         if own is not None:
             own.shutdown()
