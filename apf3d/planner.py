@@ -680,7 +680,8 @@ class _Descent:
         self.last_try = self.state.goal_distance
         self._close("apf")
         t0 = self.row_time(len(self.trace.path) - 1)
-        return _connect(self.field, self.q, self.trace, t0, self.opts.dt)
+        return _connect(self.field, self.q, self.state.clearance, self.trace, t0,
+                        self.opts.dt)
 
     # ------------------------------------------------------------------ escapes
     def _escape(self, kind: str) -> bool:
@@ -799,7 +800,7 @@ class _Bidirectional:
         self.last_gap = gap
         field = self.fwd.field
         resolution = min(self.opts.max_step, 0.01)
-        margin = _connect_margin(field, self.fwd.q, self.bwd.q)
+        margin = _connect_margin(field, self.fwd.state.clearance, self.bwd.state.clearance)
         clear = field.segment_clearances(self.fwd.q, self.bwd.q, resolution, margin=margin)
         if clear is None:
             return False
@@ -855,14 +856,15 @@ def _should_connect(field: PotentialField, state: FieldState, last_try: float) -
     return state.goal_distance < 0.8 * last_try
 
 
-def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.0,
-             dt: float = 0.0) -> bool:
-    """Append the straight segment to the goal if it is collision-free."""
+def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Trace,
+             t0: float = 0.0, dt: float = 0.0) -> bool:
+    """Append the straight segment from ``q`` (whose clearance is ``clearance``, m) to the goal
+    if it is collision-free."""
     goal = field.goal.q
     if goal is None:
         return False
     resolution = min(field.options.max_step, 0.01)
-    margin = _connect_margin(field, q, goal)
+    margin = _connect_margin(field, clearance, field.evaluate(goal)[0].clearance)
     clear = field.segment_clearances(q, goal, resolution, t0, margin)
     if clear is None:
         return False
@@ -875,7 +877,7 @@ def _connect(field: PotentialField, q: np.ndarray, trace: _Trace, t0: float = 0.
         trace.potential.append(float("nan"))
         trace.goal_distance.append(float(np.max(np.abs(goal - qk))))
     trace.segments.append(("connect", first, len(trace.path) - 1))
-    _fill_potential(field, trace, first + 1, dt)
+    _fill_records(field, trace, first + 1, dt)
     return True
 
 
@@ -888,27 +890,17 @@ def _segment_rows(field: PotentialField, qa: np.ndarray, qb: np.ndarray, n_check
     return [qa + (qb - qa) * ((k + 1) / n) for k in range(n)]
 
 
-def _connect_margin(field: PotentialField, qa: np.ndarray, qb: np.ndarray) -> float:
-    """Clearance (m) a connecting segment must keep: the option, or 90 % of the ends' own."""
-    ends = []
-    for q in (qa, qb):
-        state, _ = field.evaluate(q)
-        ends.append(state.clearance)
-    return max(0.0, float(min(field.options.connect_clearance, 0.9 * min(ends))))
+def _connect_margin(field: PotentialField, clear_a: float, clear_b: float) -> float:
+    """Clearance (m) a connecting segment must keep: the option, or 90 % of the clearances
+    ``clear_a, clear_b`` of its two ends."""
+    return max(0.0, float(min(field.options.connect_clearance, 0.9 * min(clear_a, clear_b))))
 
 
-def _fill_potential(field: PotentialField, trace: _Trace, first: int, dt: float) -> None:
-    """Potential and exact clearance of the rows from ``first`` on (at their times)."""
+def _fill_records(field: PotentialField, trace: _Trace, first: int, dt: float = 0.0) -> None:
+    """Potential, goal distance (of ``field``) and missing (NaN) clearances of the rows from
+    ``first`` on, each evaluated at its time ``row * dt``."""
     for i in range(first, len(trace.path)):
         field.set_time(i * dt)
-        state, _ = field.evaluate(trace.path[i])
-        trace.potential[i] = state.potential
-        trace.clearance[i] = state.clearance
-
-
-def _fill_records(field: PotentialField, trace: _Trace, first: int) -> None:
-    """Potential and goal distance (of the forward field) of rows from ``first`` on."""
-    for i in range(first, len(trace.path)):
         state, _ = field.evaluate(trace.path[i])
         trace.potential[i] = state.potential
         trace.goal_distance[i] = state.goal_distance
