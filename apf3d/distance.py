@@ -1,9 +1,20 @@
 """Robot-obstacle and self distances of one planning step: the only module that talks to coal.
 
-All robot shapes (convex hulls or primitives), all obstacles and, for the paper's control-point
-mode, one zero-radius sphere per control point live in one pinocchio ``GeometryModel``. A numpy
-broad phase on bounding spheres keeps only the pairs whose lower-bound distance is inside the
-influence distance; coal computes the exact nearest points of those pairs.
+The robot shapes (convex hulls or primitives; for the paper's control-point mode, one
+zero-radius sphere per control point) and the obstacles are plain coal shapes with reusable
+``coal.Transform3s``; nothing goes into a pinocchio ``GeometryModel``, whose construction costs
+O(n^2) per added object and made scenes with thousands of obstacles take minutes to set up.
+
+One step is one pinocchio pass, one compiled broad phase and one coal call per pair that can
+matter:
+
+1. :meth:`DistanceModel.update`: kinematics, joint Jacobians and the joint poses;
+2. the broad phase (:func:`_broad_phase`, compiled with numba): every robot shape's bounding
+   sphere against every obstacle's oriented box grown by a radius; a pair that passes is refined
+   with a capsule around the link against the obstacle's bounding sphere (the larger of two lower
+   bounds is one too); only pairs whose bound is inside the influence distance go on, and the
+   smallest bound of the others is the clearance's lower bound;
+3. coal's exact nearest points of the pairs left.
 
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
 ``dD/dq = n^T J_p`` with ``n`` the unit vector from ``o`` to ``p`` and ``J_p`` the point Jacobian.
@@ -19,12 +30,12 @@ from typing import NamedTuple
 import coal
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from apf3d.robot import Robot
 from apf3d.scene import Obstacle
 
 CONTROL_POINT_MODES = ("nearest", "paper")
-
 
 class Contacts(NamedTuple):
     """Nearest points of the pairs inside the influence distance at one configuration.
@@ -37,7 +48,9 @@ class Contacts(NamedTuple):
             to ``point``), shape (P, 3).
         joint: parent joint of ``point``, shape (P,).
         other_joint: parent joint of ``other`` (0 for obstacles), shape (P,).
-        pair: index of the collision pair in the distance model, shape (P,).
+        pair: index of the pair in the distance model, shape (P,): robot shape ``s`` and
+            obstacle ``o`` are pair ``s * n_obstacles + o``; self pairs follow
+            (:attr:`DistanceModel.self_pair_indices`).
         is_self: True for robot-robot pairs, shape (P,).
         lower_bound: a lower bound (m) of the distance of every robot-obstacle pair that was not
             computed (inf if none); the true clearance is ``min(distance, lower_bound)``.
@@ -87,97 +100,76 @@ class DistanceModel:
         self.data = robot.model.createData()
         self.influence_distance = float(influence_distance)
         self.self_influence_distance = float(self_influence_distance)
-        self.obstacle_names = tuple(o.name for o in obstacles)
         self.obstacles = tuple(obstacles)
-        self._moving = [k for k, o in enumerate(obstacles) if o.is_moving]
+        self.obstacle_names = tuple(o.name for o in self.obstacles)
+        self._moving = [k for k, o in enumerate(self.obstacles) if o.is_moving]
         self.time = 0.0
-        self.geom_model = pin.GeometryModel()
-        self._robot_geoms, self._robot_names = self._add_robot(robot, mode)
-        self._obstacle_geoms = [self._add_obstacle(o) for o in obstacles]
-        self._set_obstacle_bounds(obstacles)
-        self._env_pairs = self._add_pairs(
-            [(r, o) for r in self._robot_geoms for o in self._obstacle_geoms]
-        )
-        self._self_pairs = self._add_pairs(
-            [] if mode == "paper" or self_influence_distance <= 0
-            else [(self._robot_geoms[i], self._robot_geoms[j]) for i, j in robot.self_pairs]
-        )
-        self.geom_data = pin.GeometryData(self.geom_model)
-        self._setup_bounds()
+        self._set_robot(robot, mode)
+        self._set_obstacles(self.obstacles)
+        self._n_obs = len(self.obstacles)
+        self._n_env = len(self._rob_shapes) * self._n_obs
+        self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
+        self._self = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
+        self._self_pairs = self._n_env + np.arange(len(self_pairs))
+        self._request = coal.DistanceRequest()
+        self._results: list[coal.DistanceResult] = []
         self.support = _support_mask(robot.model)
+        #: (nj, 4, 4) world poses of the joints at the last :meth:`update`.
+        self.homogeneous = np.tile(np.eye(4), (robot.model.njoints, 1, 1))
 
     # ------------------------------------------------------------------ construction
-    def _add_robot(self, robot: Robot, mode: str) -> tuple[list[int], list[str]]:
-        ids, names = [], []
+    def _set_robot(self, robot: Robot, mode: str) -> None:
+        """The robot shapes: coal geometry, parent joint, placement in the joint frame, bounds."""
         if mode == "paper":
-            for cp in robot.control_points:
-                geom = pin.GeometryObject(f"cp:{cp.name}", cp.joint, pin.SE3(np.eye(3), cp.offset),
-                                          coal.Sphere(0.0))
-                ids.append(self.geom_model.addGeometryObject(geom))
-                names.append(cp.name)
-            return ids, names
-        for obj, shape, link in zip(robot.collision_model.geometryObjects,
-                                    robot.distance_shapes, robot.link_names, strict=True):
-            geom = pin.GeometryObject(f"robot:{obj.name}", obj.parentJoint, obj.parentFrame,
-                                      obj.placement, shape)
-            ids.append(self.geom_model.addGeometryObject(geom))
-            names.append(link)
-        return ids, names
+            items = [(coal.Sphere(0.0), cp.joint, pin.SE3(np.eye(3), cp.offset), cp.name)
+                     for cp in robot.control_points]
+        else:
+            items = [(shape, obj.parentJoint, obj.placement, link)
+                     for obj, shape, link in zip(robot.collision_model.geometryObjects,
+                                                 robot.distance_shapes, robot.link_names,
+                                                 strict=True)]
+        self._rob_shapes = [shape for shape, _, _, _ in items]
+        self._robot_names = [name for _, _, _, name in items]
+        self._rob_joint = np.array([j for _, j, _, _ in items], dtype=np.int64)
+        self._rob_tf = [coal.Transform3s() for _ in items]
+        rows = []
+        for shape, _, placement, _ in items:
+            a, b, r = _bounding_capsule(shape)
+            rows.append(np.concatenate([
+                placement.act(_aabb_center(shape)), [_bounding_radius(shape)],
+                placement.act(a), placement.act(b), [r],
+                placement.rotation.ravel(), placement.translation]))
+        #: per robot shape, in its joint frame: bounding sphere centre (0:3) and radius (3),
+        #: bounding capsule ends (4:7, 7:10) and radius (10), placement rotation (11:20, row
+        #: major) and translation (20:23); see :func:`_broad_phase`.
+        self._rob = np.array(rows).reshape(-1, 23)
 
-    def _add_obstacle(self, obstacle: Obstacle) -> int:
-        geom = pin.GeometryObject(f"obstacle:{obstacle.name}", 0, 0, obstacle.placement,
-                                  obstacle.convex_geometry())
-        return int(self.geom_model.addGeometryObject(geom))
+    def _set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
+        """Coal shapes and transforms of the obstacles, and their box-plus-radius bounds."""
+        self._obs_shapes = [o.convex_geometry() for o in obstacles]
+        self._obs_tf = [coal.Transform3s() for _ in obstacles]
+        n = len(obstacles)
+        self._obs_local = np.zeros((n, 3))  # bound centre in the obstacle frame
+        halves, radii = np.zeros((n, 3)), np.zeros(n)
+        for k, (obs, shape) in enumerate(zip(obstacles, self._obs_shapes, strict=True)):
+            halves[k], radii[k], self._obs_local[k] = _obstacle_bound(obs, shape)
+        #: per obstacle, in the world: rotation (0:9, row major), bound centre (9:12), bound half
+        #: extents (12:15) and radius (15), bounding-sphere radius around the centre (16)
+        self._obs = np.zeros((n, 17))
+        self._obs[:, 12:15] = halves
+        self._obs[:, 15] = radii
+        self._obs[:, 16] = np.sqrt((halves * halves).sum(axis=1)) + radii
+        for k, obs in enumerate(obstacles):
+            self.place_obstacle(k, obs.placement)
 
-    def _set_obstacle_bounds(self, obstacles: tuple[Obstacle, ...] | list[Obstacle]) -> None:
-        """Each obstacle is bounded by an oriented box (half extents h) grown by a radius r."""
-        objs = self.geom_model.geometryObjects
-        centers, rots, halves, radii = [], [], [], []
-        for obs, g in zip(obstacles, self._obstacle_geoms, strict=True):
-            placement = objs[g].placement
-            half, radius, local = _obstacle_bound(obs, objs[g].geometry)
-            centers.append(placement.act(local))
-            rots.append(placement.rotation)
-            halves.append(half)
-            radii.append(radius)
-        self._obs_center = np.array(centers).reshape(-1, 3)
-        self._obs_rot = np.array(rots).reshape(-1, 3, 3)
-        self._obs_half = np.array(halves).reshape(-1, 3)
-        self._obs_radius = np.array(radii)
-        self._all_spheres = not np.any(self._obs_half)
-
-    def _add_pairs(self, pairs: list[tuple[int, int]]) -> np.ndarray:
-        start = len(self.geom_model.collisionPairs)
-        for a, b in pairs:
-            self.geom_model.addCollisionPair(pin.CollisionPair(a, b))
-        return np.arange(start, start + len(pairs))
-
-    def _setup_bounds(self) -> None:
-        """Bounding spheres of the robot shapes in their joint frames."""
-        objs = self.geom_model.geometryObjects
-        self._geom_joint = np.array([objs[g].parentJoint for g in range(len(objs))])
-        centers, radii = [], []
-        for g in self._robot_geoms:
-            obj = objs[g]
-            centers.append(obj.placement.act(_aabb_center(obj.geometry)))
-            radii.append(_bounding_radius(obj.geometry))
-        self._rob_center = np.array(centers).reshape(-1, 3)
-        self._rob_radius = np.array(radii)
-        self._rob_joint = self._geom_joint[self._robot_geoms]
-        self._env_radius = self._rob_radius[:, None] + self._obs_radius[None, :]
-        cps = self.geom_model.collisionPairs
-        self._pair_joint1 = np.array([self._geom_joint[cp.first] for cp in cps], dtype=int)
-        self._pair_joint2 = np.array([self._geom_joint[cp.second] for cp in cps], dtype=int)
-        index = {g: k for k, g in enumerate(self._robot_geoms)}
-        self._self_a = np.array([index[self.geom_model.collisionPairs[int(p)].first]
-                                 for p in self._self_pairs], dtype=int)
-        self._self_b = np.array([index[self.geom_model.collisionPairs[int(p)].second]
-                                 for p in self._self_pairs], dtype=int)
-        self._self_radius = self._rob_radius[self._self_a] + self._rob_radius[self._self_b]
+    @property
+    def n_pairs(self) -> int:
+        """Number of pairs (robot-obstacle, then robot-robot)."""
+        return self._n_env + len(self._self_pairs)
 
     @property
     def self_pair_indices(self) -> np.ndarray:
-        """Indices of the robot-robot pairs among the collision pairs."""
+        """Indices of the robot-robot pairs among the pairs."""
         return self._self_pairs
 
     @property
@@ -195,99 +187,248 @@ class DistanceModel:
 
     def place_obstacle(self, k: int, pose: pin.SE3) -> None:
         """Move obstacle ``k`` (index in the obstacle list) to the world pose ``pose``."""
-        objs = self.geom_model.geometryObjects
-        g = self._obstacle_geoms[k]
-        objs[g].placement = pose
-        self._obs_center[k] = pose.act(_aabb_center(objs[g].geometry)) \
-            if self.obstacles[k].type == "mesh" else pose.translation
-        self._obs_rot[k] = pose.rotation
+        rot, trans = pose.rotation, pose.translation
+        self._obs_tf[k].setTransform(rot, trans)
+        self._obs[k, 0:9] = rot.ravel()
+        self._obs[k, 9:12] = rot @ self._obs_local[k] + trans
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
-        """Kinematics and joint Jacobians at ``q`` (one pinocchio pass)."""
+        """Kinematics, joint Jacobians and joint poses at ``q`` (one pinocchio pass)."""
         pin.computeJointJacobians(self.model, self.data, q)
+        self._read_poses()
+
+    def _read_poses(self) -> None:
+        # tolist() copies the poses in one call: cheaper than indexing data.oMi joint by joint
+        self.homogeneous = np.array([pose.homogeneous for pose in self.data.oMi.tolist()])
 
     def joint_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (nj, 3, 3) and translations (nj, 3) of the joints after update()."""
-        oMi = self.data.oMi
-        homo = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
-        return homo[:, :3, :3], homo[:, :3, 3]
+        return self.homogeneous[:, :3, :3], self.homogeneous[:, :3, 3]
 
-    def robot_sphere_centers(self, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
-        """World centres of the robot shapes' bounding spheres."""
-        j = self._rob_joint
-        return np.einsum("nij,nj->ni", rot[j], self._rob_center) + trans[j]
+    def robot_sphere_centers(self) -> np.ndarray:
+        """World centres of the robot shapes' bounding spheres after update()."""
+        return world_points(self.homogeneous, self._rob_joint, self._rob[:, 0:3].copy())
 
-    def contacts(self, rot: np.ndarray, trans: np.ndarray, within: float | None = None
-                 ) -> Contacts:
-        """Nearest points of every pair whose bounding spheres come within the influence distance.
+    def contacts(self, within: float | None = None) -> Contacts:
+        """Nearest points of every pair whose bounds come within the influence distance.
 
-        Call :meth:`update` first; ``rot, trans`` come from :meth:`joint_poses`. ``within`` (m)
-        replaces both influence distances (a small value makes a cheap collision check).
+        Call :meth:`update` first. ``within`` (m) replaces both influence distances (a small
+        value makes a cheap collision check).
         """
-        centers = self.robot_sphere_centers(rot, trans)
-        env_sel, lower = self._env_candidates(centers, within)
-        self_sel = self._self_candidates(centers, within)
-        pairs = np.concatenate([self._env_pairs[env_sel], self._self_pairs[self_sel]])
-        if pairs.size:
-            pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
-        return self._narrow_phase(pairs, int(env_sel.size), lower)
+        return self._narrow_phase(*self._broad(within))
 
-    def _env_candidates(self, centers: np.ndarray, within: float | None = None
-                        ) -> tuple[np.ndarray, float]:
-        if self._env_pairs.size == 0:
-            return self._env_pairs, float("inf")
-        diff = centers[:, None, :] - self._obs_center[None, :, :]
-        if self._all_spheres:
-            local = diff
-        else:
-            local = np.abs(np.einsum("oji,roj->roi", self._obs_rot, diff)) - self._obs_half
-            np.maximum(local, 0.0, out=local)
-        bound = (np.sqrt(np.einsum("roi,roi->ro", local, local)) - self._env_radius).ravel()
-        near = bound <= (self.influence_distance if within is None else within)
-        far = bound[~near]
-        return np.flatnonzero(near), float(far.min()) if far.size else float("inf")
-
-    def _self_candidates(self, centers: np.ndarray, within: float | None = None) -> np.ndarray:
-        if self._self_pairs.size == 0:
-            return self._self_pairs
-        diff = centers[self._self_a] - centers[self._self_b]
-        bound = np.sqrt(np.einsum("ij,ij->i", diff, diff)) - self._self_radius
+    def _broad(self, within: float | None = None) -> tuple:
+        """The candidate pairs of :func:`_broad_phase` at the current configuration."""
+        env = self.influence_distance if within is None else within
         limit = self.self_influence_distance if within is None else within
-        return np.flatnonzero(bound <= limit)
+        return _broad_phase(self.homogeneous, self._rob_joint, self._rob, self._obs, self._self,
+                            env, limit)
 
-    def _narrow_phase(self, pairs: np.ndarray, n_env: int, lower: float) -> Contacts:
-        n = pairs.size
-        gm, gd = self.geom_model, self.geom_data
-        results = [pin.computeDistance(gm, gd, k) for k in pairs.tolist()]
-        dist = np.array([r.min_distance for r in results])
-        p1 = np.array([r.getNearestPoint1() for r in results]).reshape(n, 3)
-        p2 = np.array([r.getNearestPoint2() for r in results]).reshape(n, 3)
-        normal = p1 - p2
-        length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
-        for i in np.flatnonzero(dist < 1e-6).tolist():
+    def _narrow_phase(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
+                      world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
+        """Coal's nearest points of the candidate pairs ``idx`` = (first, second, pair): robot
+        shape ``first[i]`` against obstacle ``second[i]`` (the first ``n_env``) or robot shape
+        ``second[i]``."""
+        n = idx.shape[1]
+        if n == 0:
+            return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
+                            _EMPTY_B, lower)
+        shapes, tfs = self._rob_shapes, self._rob_tf
+        for g in used.tolist():
+            tfs[g].setTransform(world_rot[g], world_trans[g])
+        while len(self._results) < n:
+            self._results.append(coal.DistanceResult())
+        results = self._results[:n]
+        req, distance = self._request, coal.distance
+        first, second = idx[0].tolist(), idx[1].tolist()
+        others = [(self._obs_shapes[o], self._obs_tf[o]) for o in second[:n_env]]
+        others += [(shapes[b], tfs[b]) for b in second[n_env:]]
+        for res, a, (shape2, tf2) in zip(results, first, others, strict=True):
+            res.clear()
+            distance(shapes[a], tfs[a], shape2, tf2, req, res)
+        dist = np.array([res.min_distance for res in results])
+        p1 = np.array([res.getNearestPoint1() for res in results])
+        p2 = np.array([res.getNearestPoint2() for res in results])
+        normal, joint, other_joint, is_self, touching = _finish(
+            p1, p2, dist, idx, n_env, self._rob_joint, _CONTACT_DISTANCE)
+        for i in touching.tolist():
             # In contact or penetrating: the witness points say nothing about the direction;
             # coal's normal points from object 1 (robot) to object 2.
             normal[i] = -np.asarray(results[i].normal)
-            length[i] = 1.0
-        normal /= length[:, None]
-        return Contacts(
-            distance=dist, point=p1, other=p2, normal=normal,
-            joint=self._pair_joint1[pairs], other_joint=self._pair_joint2[pairs],
-            pair=pairs, is_self=np.arange(n) >= n_env, lower_bound=lower,
-        )
+        return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
+                        other_joint=other_joint, pair=idx[2], is_self=is_self, lower_bound=lower)
 
     # ------------------------------------------------------------------ names for messages
     def pair_names(self, pair: int) -> tuple[str, str]:
-        """(robot link, obstacle or other link) names of a collision pair."""
-        cp = self.geom_model.collisionPairs[int(pair)]
-        return self._geom_label(cp.first), self._geom_label(cp.second)
+        """(robot link, obstacle or other link) names of a pair."""
+        pair = int(pair)
+        if pair < self._n_env:
+            s, o = divmod(pair, self._n_obs)
+            return self._robot_names[s], self.obstacle_names[o]
+        a, b = self._self[pair - self._n_env]
+        return self._robot_names[a], self._robot_names[b]
 
-    def _geom_label(self, g: int) -> str:
-        name = str(self.geom_model.geometryObjects[g].name)
-        if g in self._robot_geoms:
-            return self._robot_names[self._robot_geoms.index(g)]
-        return name.split(":", 1)[1] if ":" in name else name
+
+_EMPTY = np.zeros(0, dtype=np.int64)
+_EMPTY_F = np.zeros(0)
+_EMPTY_B = np.zeros(0, dtype=bool)
+_EMPTY_3 = np.zeros((0, 3))
+#: Below this distance (m) the witness points give no direction: coal's normal is used.
+_CONTACT_DISTANCE = 1e-6
+
+
+# ---------------------------------------------------------------------- compiled kernels
+# numba, without fastmath: IEEE arithmetic in a fixed order, so results are reproducible.
+@njit(cache=True)
+def world_points(homogeneous: np.ndarray, joints: np.ndarray, offsets: np.ndarray
+                 ) -> np.ndarray:
+    """World positions of points ``offsets[i]`` given in the frames of ``joints[i]``.
+
+    Args:
+        homogeneous: (nj, 4, 4) joint poses.
+        joints: (P,) joint of each point.
+        offsets: (P, 3) positions in the joint frames (m).
+    """
+    out = np.empty((joints.shape[0], 3))
+    for i in range(joints.shape[0]):
+        h = homogeneous[joints[i]]
+        for r in range(3):
+            out[i, r] = (h[r, 0] * offsets[i, 0] + h[r, 1] * offsets[i, 1]
+                         + h[r, 2] * offsets[i, 2] + h[r, 3])
+    return out
+
+
+@njit(cache=True)
+def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
+                 self_limit):  # pragma: no cover - compiled
+    """Candidate pairs of one configuration (``rob``, ``obs``: see ``DistanceModel``).
+
+    Returns (idx, n_env, lower, used, world_rot, world_trans): ``idx`` (3, K) holds robot shape
+    ``idx[0, i]``, obstacle ``idx[1, i]`` for the first ``n_env`` pairs and robot shape
+    ``idx[1, i]`` after them, and the pair index ``idx[2, i]``; ``lower`` is the smallest lower
+    bound of the robot-obstacle pairs left out (inf if none); ``used`` lists the robot shapes
+    in some pair; ``world_rot``, ``world_trans`` are the shapes' world poses (set for ``used``).
+    """
+    n_s, n_o = rob_joint.shape[0], obs.shape[0]
+    centers = world_points(homogeneous, rob_joint, rob[:, 0:3])
+    ends_a = world_points(homogeneous, rob_joint, rob[:, 4:7])
+    ends_b = world_points(homogeneous, rob_joint, rob[:, 7:10])
+    idx = np.empty((3, n_s * n_o + self_pairs.shape[0]), np.int64)
+    is_used = np.zeros(n_s, np.bool_)
+    k = 0
+    lower = np.inf
+    for s in range(n_s):
+        cx, cy, cz = centers[s, 0], centers[s, 1], centers[s, 2]
+        ax, ay, az = ends_a[s, 0], ends_a[s, 1], ends_a[s, 2]
+        ux, uy, uz = ends_b[s, 0] - ax, ends_b[s, 1] - ay, ends_b[s, 2] - az
+        uu = ux * ux + uy * uy + uz * uz
+        for o in range(n_o):
+            dx, dy, dz = cx - obs[o, 9], cy - obs[o, 10], cz - obs[o, 11]
+            ex = max(abs(obs[o, 0] * dx + obs[o, 3] * dy + obs[o, 6] * dz) - obs[o, 12], 0.0)
+            ey = max(abs(obs[o, 1] * dx + obs[o, 4] * dy + obs[o, 7] * dz) - obs[o, 13], 0.0)
+            ez = max(abs(obs[o, 2] * dx + obs[o, 5] * dy + obs[o, 8] * dz) - obs[o, 14], 0.0)
+            bound = np.sqrt(ex * ex + ey * ey + ez * ez) - rob[s, 3] - obs[o, 15]
+            if bound <= env_limit:  # refine: the link's capsule against the obstacle's sphere
+                wx, wy, wz = obs[o, 9] - ax, obs[o, 10] - ay, obs[o, 11] - az
+                t = 0.0
+                if uu > 1e-18:
+                    t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0)
+                wx, wy, wz = wx - t * ux, wy - t * uy, wz - t * uz
+                capsule = np.sqrt(wx * wx + wy * wy + wz * wz) - 1e-9  # rounding margin
+                bound = max(bound, capsule - rob[s, 10] - obs[o, 16])
+            if bound <= env_limit:
+                idx[0, k], idx[1, k], idx[2, k] = s, o, s * n_o + o
+                is_used[s] = True
+                k += 1
+            elif bound < lower:
+                lower = bound
+    n_env = k
+    for i in range(self_pairs.shape[0]):
+        a, c = self_pairs[i, 0], self_pairs[i, 1]
+        dx = centers[a, 0] - centers[c, 0]
+        dy = centers[a, 1] - centers[c, 1]
+        dz = centers[a, 2] - centers[c, 2]
+        bound = np.sqrt(dx * dx + dy * dy + dz * dz) - rob[a, 3] - rob[c, 3]
+        if bound <= self_limit:  # refine with the two capsules
+            capsule = _segment_distance(ends_a[a], ends_b[a], ends_a[c], ends_b[c])
+            bound = max(bound, capsule - rob[a, 10] - rob[c, 10])
+        if bound <= self_limit:
+            idx[0, k], idx[1, k], idx[2, k] = a, c, n_s * n_o + i
+            is_used[a] = is_used[c] = True
+            k += 1
+    used = np.flatnonzero(is_used)
+    world_rot = np.empty((n_s, 3, 3))
+    world_trans = np.empty((n_s, 3))
+    for s in used:
+        h = homogeneous[rob_joint[s]]
+        for r in range(3):
+            for c in range(3):
+                world_rot[s, r, c] = (h[r, 0] * rob[s, 11 + c] + h[r, 1] * rob[s, 14 + c]
+                                      + h[r, 2] * rob[s, 17 + c])
+            world_trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
+                                 + h[r, 2] * rob[s, 22] + h[r, 3])
+    return idx[:, :k].copy(), n_env, lower, used, world_rot, world_trans
+
+
+@njit(cache=True)
+def _segment_distance(p1, q1, p2, q2):  # pragma: no cover - compiled
+    """Distance (m) between the segments p1-q1 and p2-q2 (Ericson, Real-Time Collision
+    Detection, 5.1.9), minus a rounding margin so that it stays a lower bound."""
+    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
+    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
+    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    s = t = 0.0
+    if a > 1e-18 or e > 1e-18:
+        if a <= 1e-18:
+            t = min(max(f / e, 0.0), 1.0)
+        else:
+            c = d1x * rx + d1y * ry + d1z * rz
+            if e <= 1e-18:
+                s = min(max(-c / a, 0.0), 1.0)
+            else:
+                b = d1x * d2x + d1y * d2y + d1z * d2z
+                denom = a * e - b * b
+                if denom > 0.0:
+                    s = min(max((b * f - c * e) / denom, 0.0), 1.0)
+                t = (b * s + f) / e
+                if t < 0.0:
+                    t = 0.0
+                    s = min(max(-c / a, 0.0), 1.0)
+                elif t > 1.0:
+                    t = 1.0
+                    s = min(max((b - c) / a, 0.0), 1.0)
+    wx, wy, wz = rx + d1x * s - d2x * t, ry + d1y * s - d2y * t, rz + d1z * s - d2z * t
+    return np.sqrt(wx * wx + wy * wy + wz * wz) - 1e-9
+
+
+@njit(cache=True)
+def _finish(p1, p2, dist, idx, n_env, rob_joint, contact):  # pragma: no cover - compiled
+    """Unit normals (p1 - p2) / |p1 - p2| (zero rows where ``dist < contact``, listed in
+    ``touching``), joints, other joints (0 for obstacles) and the robot-robot flags."""
+    n = p1.shape[0]
+    normal = np.zeros((n, 3))
+    joint = np.empty(n, np.int64)
+    other_joint = np.zeros(n, np.int64)
+    is_self = np.zeros(n, np.bool_)
+    touching = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        joint[i] = rob_joint[idx[0, i]]
+        if i >= n_env:
+            other_joint[i] = rob_joint[idx[1, i]]
+            is_self[i] = True
+        if dist[i] < contact:
+            touching[m] = i
+            m += 1
+            continue
+        x, y, z = p1[i, 0] - p2[i, 0], p1[i, 1] - p2[i, 1], p1[i, 2] - p2[i, 2]
+        norm = np.sqrt(x * x + y * y + z * z)
+        normal[i, 0], normal[i, 1], normal[i, 2] = x / norm, y / norm, z / norm
+    return normal, joint, other_joint, is_self, touching[:m].copy()
 
 
 # ---------------------------------------------------------------------- Jacobian rows
@@ -356,3 +497,27 @@ def _obstacle_bound(obstacle: Obstacle, shape: coal.CollisionGeometry
 def _aabb_center(shape: coal.CollisionGeometry) -> np.ndarray:
     shape.computeLocalAABB()
     return np.array(shape.aabb_center, dtype=float)
+
+
+def _bounding_capsule(shape: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float]:
+    """(end a, end b, radius) of a capsule that contains the shape, in the shape's frame.
+
+    Capsules are exact; a convex mesh gets its vertices' principal axis as the segment and the
+    largest vertex distance to it as the radius (a capsule is convex, so containing the vertices
+    means containing the hull); other shapes get their bounding sphere.
+    """
+    if isinstance(shape, coal.Capsule):
+        half = np.array([0.0, 0.0, shape.halfLength])
+        return -half, half, float(shape.radius)
+    if isinstance(shape, coal.Convex) and shape.num_points >= 2:
+        pts = np.asarray(shape.points(), dtype=float)
+        mean = pts.mean(axis=0)
+        axis = np.linalg.svd(pts - mean, full_matrices=False)[2][0]
+        t = (pts - mean) @ axis
+        a, b = mean + t.min() * axis, mean + t.max() * axis
+        u = b - a
+        s = np.clip((pts - a) @ u / max(float(u @ u), 1e-18), 0.0, 1.0)
+        radius = float(np.sqrt(((pts - a - s[:, None] * u) ** 2).sum(axis=1)).max())
+        return a, b, radius * (1.0 + 1e-9) + 1e-12
+    center = _aabb_center(shape)
+    return center, center, _bounding_radius(shape)

@@ -1,6 +1,8 @@
 """Potential fields of the paper (eq. 1-10) and the joint-limit field, with their gradients.
 
-Every function is pure numpy and vectorised over control points or pairs.
+The per-step functions are compiled with numba (no fastmath: IEEE arithmetic in a fixed order,
+so results are reproducible bit for bit); on this planner's small arrays one compiled call costs
+about as much as one numpy operation, and a step needs dozens of those.
 
 * Attraction (eq. 1-4, with the conic switch the paper mentions): with ``e = p - p_goal`` and
   ``d = |e|``, ``U = 1/2 K_att d^2`` for ``d <= d*`` and ``U = K_att d* d - 1/2 K_att d*^2``
@@ -16,14 +18,10 @@ Every function is pure numpy and vectorised over control points or pairs.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 #: Distances (m) below this are treated as this in the 1/D barrier.
 MIN_DISTANCE = 1e-3
-
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
-_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
-
 
 def attractive(
     error: np.ndarray, gain: float, conic_distance: float
@@ -38,18 +36,30 @@ def attractive(
     Returns:
         (forces (P, 3), potential).
     """
-    sq = np.einsum("ij,ij->i", error, error)
-    if sq.max(initial=0.0) <= conic_distance**2:  # all quadratic: the common case near the goal
-        return -gain * error, float(0.5 * gain * sq.sum())
-    dist = np.sqrt(sq)
-    far = dist > conic_distance
-    scale = np.where(far, conic_distance / np.maximum(dist, 1e-12), 1.0)
-    potential = np.where(far, conic_distance * dist - 0.5 * conic_distance**2, 0.5 * dist**2)
-    return -gain * scale[:, None] * error, float(gain * potential.sum())
+    return _attractive(np.ascontiguousarray(error, dtype=float), float(gain),
+                       float(conic_distance))
+
+
+@njit(cache=True)
+def _attractive(error, gain, conic_distance):  # pragma: no cover - compiled
+    force = np.empty_like(error)
+    potential = 0.0
+    for i in range(error.shape[0]):
+        x, y, z = error[i, 0], error[i, 1], error[i, 2]
+        sq = x * x + y * y + z * z
+        if sq <= conic_distance * conic_distance:
+            scale = gain
+            potential += 0.5 * sq
+        else:
+            dist = np.sqrt(sq)
+            scale = gain * conic_distance / max(dist, 1e-12)
+            potential += conic_distance * dist - 0.5 * conic_distance * conic_distance
+        force[i, 0], force[i, 1], force[i, 2] = -scale * x, -scale * y, -scale * z
+    return force, gain * potential
 
 
 def repulsive(
-    distance: np.ndarray, gain: float, influence: float | np.ndarray
+    distance: np.ndarray, gain: float | np.ndarray, influence: float | np.ndarray
 ) -> tuple[np.ndarray, float]:
     """Magnitudes ``-dU/dD`` (>= 0) and total potential of pairs at ``distance`` (m).
 
@@ -58,9 +68,28 @@ def repulsive(
         gain: K_rep, scalar or per pair.
         influence: Q* (m), scalar or per pair.
     """
-    d = np.maximum(distance, MIN_DISTANCE)
-    inv = np.maximum(1.0 / d - 1.0 / influence, 0.0)  # 0 outside Q*
-    return gain * inv / d**2, float(0.5 * np.sum(gain * inv * inv))
+    d = np.ascontiguousarray(distance, dtype=float)
+    gains = np.ascontiguousarray(np.broadcast_to(np.asarray(gain, dtype=float), d.shape))
+    infl = np.ascontiguousarray(np.broadcast_to(np.asarray(influence, dtype=float), d.shape))
+    return _repulsive(d.ravel(), gains.ravel(), infl.ravel())
+
+
+@njit(cache=True)
+def _repulsive(distance, gains, influences):  # pragma: no cover - compiled
+    mag = np.empty_like(distance)
+    potential = 0.0
+    for i in range(distance.shape[0]):
+        mag[i], u = _barrier(distance[i], gains[i], influences[i])
+        potential += u
+    return mag, potential
+
+
+@njit(cache=True)
+def _barrier(distance, gain, influence):  # pragma: no cover - compiled
+    """(-dU/dD, U) of eq. 5-7 at one distance."""
+    d = max(distance, MIN_DISTANCE)
+    inv = max(1.0 / d - 1.0 / influence, 0.0)  # 0 outside Q*
+    return gain * inv / (d * d), 0.5 * gain * inv * inv
 
 
 def joint_limit(
@@ -75,19 +104,28 @@ def joint_limit(
         margin: rho (rad), the barrier acts within this distance of a limit.
         gain: K_lim.
     """
-    if margin <= 0 or gain <= 0 or ((q - lower).min() >= margin and (upper - q).min() >= margin):
-        return np.zeros(q.shape), 0.0
-    d_lo = np.maximum(q - lower, MIN_DISTANCE)
-    d_hi = np.maximum(upper - q, MIN_DISTANCE)
-    inv_lo = np.where(d_lo < margin, 1.0 / d_lo - 1.0 / margin, 0.0)
-    inv_hi = np.where(d_hi < margin, 1.0 / d_hi - 1.0 / margin, 0.0)
-    force = gain * (inv_lo / d_lo**2 - inv_hi / d_hi**2)
-    return force, float(0.5 * gain * (np.dot(inv_lo, inv_lo) + np.dot(inv_hi, inv_hi)))
+    return _joint_limit(np.ascontiguousarray(q, dtype=float), lower, upper, float(margin),
+                        float(gain))
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of (P, 3) arrays (one einsum: cheaper than np.cross here)."""
-    return np.einsum("ijk,nj,nk->ni", _LEVI_CIVITA, a, b)
+@njit(cache=True)
+def _joint_limit(q, lower, upper, margin, gain):  # pragma: no cover - compiled
+    force = np.zeros(q.shape[0])
+    potential = 0.0
+    if margin <= 0.0 or gain <= 0.0:
+        return force, potential
+    for i in range(q.shape[0]):
+        d = max(q[i] - lower[i], MIN_DISTANCE)
+        if d < margin:
+            inv = 1.0 / d - 1.0 / margin
+            force[i] += gain * inv / (d * d)
+            potential += 0.5 * gain * inv * inv
+        d = max(upper[i] - q[i], MIN_DISTANCE)
+        if d < margin:
+            inv = 1.0 / d - 1.0 / margin
+            force[i] -= gain * inv / (d * d)
+            potential += 0.5 * gain * inv * inv
+    return force, potential
 
 
 def joint_moment(
@@ -108,6 +146,62 @@ def joint_moment(
         origin, and column ``k`` of ``J_p`` is ``v_k + w_k x p``, so ``J_p^T F = J^T (F, p x F)``
         restricted to the joints that support the point.
     """
-    wrench = np.concatenate([forces, cross(points, forces)], axis=1)
-    # einsum, not matmul: tiny BLAS calls are slow, and erratic when threads contend.
-    return np.einsum("pi,ik,pk->k", wrench, jacobian, support[joints], optimize=False)
+    out = np.zeros(jacobian.shape[1])
+    _add_moment(jacobian, support, np.ascontiguousarray(points, dtype=float),
+                np.ascontiguousarray(forces, dtype=float),
+                np.ascontiguousarray(joints, dtype=np.int64), 1.0, out)
+    return out
+
+
+@njit(cache=True)
+def _add_moment(jacobian, support, points, forces, joints, sign, out):  # pragma: no cover
+    """``out += sign * sum_i J_i^T F_i`` (compiled; see :func:`joint_moment`)."""
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        fx, fy, fz = sign * forces[i, 0], sign * forces[i, 1], sign * forces[i, 2]
+        tx, ty, tz = py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx
+        mask = support[joints[i]]
+        for k in range(jacobian.shape[1]):
+            if mask[k] != 0.0:
+                out[k] += (jacobian[0, k] * fx + jacobian[1, k] * fy + jacobian[2, k] * fz
+                           + jacobian[3, k] * tx + jacobian[4, k] * ty + jacobian[5, k] * tz)
+
+
+def repulsion_moment(
+    jacobian: np.ndarray, support: np.ndarray, distance: np.ndarray, normal: np.ndarray,
+    point: np.ndarray, joint: np.ndarray, other: np.ndarray, other_joint: np.ndarray,
+    is_self: np.ndarray, gains: tuple[float, float], influences: tuple[float, float],
+    out: np.ndarray,
+) -> float:
+    """Add the repulsion's ``sum_i J_i^T F_i`` to ``out``; return its potential.
+
+    Pair ``i`` pushes its robot point along ``normal[i]`` with magnitude ``-dU/dD``
+    (:func:`repulsive`); a robot-robot pair also pushes its other point the opposite way.
+    ``gains`` and ``influences`` are (robot-obstacle, robot-robot) K_rep and Q* (m).
+    """
+    return _repulsion_moment(jacobian, support, distance, normal, point, joint, other,
+                             other_joint, is_self, gains[0], gains[1], influences[0],
+                             influences[1], out)
+
+
+@njit(cache=True)
+def _repulsion_moment(jacobian, support, distance, normal, point, joint, other, other_joint,
+                      is_self, env_gain, self_gain, env_influence, self_influence,
+                      out):  # pragma: no cover - compiled
+    n = distance.shape[0]
+    force = np.empty((n, 3))
+    potential = 0.0
+    for i in range(n):
+        if is_self[i]:
+            mag, u = _barrier(distance[i], self_gain, self_influence)
+        else:
+            mag, u = _barrier(distance[i], env_gain, env_influence)
+        potential += u
+        for r in range(3):
+            force[i, r] = mag * normal[i, r]
+    _add_moment(jacobian, support, point, force, joint, 1.0, out)
+    selfs = np.flatnonzero(is_self)
+    if selfs.size:
+        _add_moment(jacobian, support, other[selfs], force[selfs], other_joint[selfs], -1.0,
+                    out)
+    return potential

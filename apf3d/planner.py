@@ -33,9 +33,10 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from apf3d import fields
-from apf3d.distance import CONTROL_POINT_MODES, Contacts, DistanceModel
+from apf3d.distance import CONTROL_POINT_MODES, Contacts, DistanceModel, world_points
 from apf3d.escape import ESCAPE_STRATEGIES, EscapeContext, MinimumDetector, make_strategies
 from apf3d.exceptions import InvalidParameter
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
@@ -217,17 +218,11 @@ class PotentialField:
             options.self_influence_distance if options.self_repulsive_gain > 0 else 0.0)
         self.lower, self.upper = robot.lower, robot.upper
         points = self._attraction_points(goal)
-        self._att_joint = np.array([p.joint for p in points], dtype=int)
+        self._att_joint = np.array([p.joint for p in points], dtype=np.int64)
         self._att_offset = np.array([p.offset for p in points])
         self._att_goal = self._goal_positions(goal)
         self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
         self._ee_data = robot.model.createData()
-        # per collision pair of the distance model: K_rep and Q* (environment or self)
-        is_self = np.zeros(len(self.distance.geom_model.collisionPairs), dtype=bool)
-        is_self[self.distance.self_pair_indices] = True
-        self._pair_gain = np.where(is_self, options.self_repulsive_gain, options.repulsive_gain)
-        self._pair_influence = np.where(is_self, options.self_influence_distance,
-                                        options.influence_distance)
         #: A temporary end-effector attractor (escape strategy), with its gain.
         self.virtual_target: np.ndarray | None = None
         self.virtual_gain = options.attractive_gain
@@ -252,8 +247,7 @@ class PotentialField:
     def _goal_positions(self, goal: Goal) -> np.ndarray:
         if goal.q is not None:
             self.distance.update(goal.q)
-            rot, trans = self.distance.joint_poses()
-            return self._points(rot, trans)
+            return self._points()
         targets = [np.asarray(goal.position, dtype=float)]
         if goal.orientation_xyzw is not None:
             import pinocchio as pin
@@ -264,9 +258,9 @@ class PotentialField:
             targets += [pose.act(np.array([d, 0.0, 0.0])), pose.act(np.array([0.0, d, 0.0]))]
         return np.array(targets)
 
-    def _points(self, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
-        j = self._att_joint
-        return np.einsum("nij,nj->ni", rot[j], self._att_offset) + trans[j]
+    def _points(self) -> np.ndarray:
+        """World positions of the attraction points after ``distance.update``."""
+        return world_points(self.distance.homogeneous, self._att_joint, self._att_offset)
 
     # ------------------------------------------------------------------ evaluation
     def set_time(self, t: float) -> None:
@@ -339,23 +333,27 @@ class PotentialField:
 
     def evaluate(self, q: np.ndarray) -> tuple[FieldState, np.ndarray]:
         """The field at ``q``; also returns the attraction points' world positions."""
+        self.distance.update(q)
+        points = self._points()
+        return self.field_state(q, points, self.distance.contacts()), points
+
+    def field_state(self, q: np.ndarray, points: np.ndarray, contacts: Contacts) -> FieldState:
+        """The field at ``q`` from the attraction points' positions and the contacts (the part
+        of :meth:`evaluate` after kinematics and distances)."""
         opts = self.options
         dm = self.distance
-        dm.update(q)
-        rot, trans = dm.joint_poses()
-        points = self._points(rot, trans)
         f_att, u_att = self._attraction(points)
-        contacts = dm.contacts(rot, trans)
         goal_distance = self.goal_distance(q, points)
-        jac = np.asarray(dm.data.J)
+        jac = dm.data.J
+        moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
+        u_rep = 0.0
         if contacts.pair.size:
-            f_rep, p_rep, j_rep, u_rep = self._repulsion(q, contacts, goal_distance)
-            moment = fields.joint_moment(
-                jac, dm.support, np.concatenate([points, p_rep]),
-                np.concatenate([f_att, f_rep]), np.concatenate([self._att_joint, j_rep]))
-        else:
-            moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
-            u_rep = 0.0
+            scale = self._goal_scale(q, goal_distance)
+            u_rep = fields.repulsion_moment(
+                jac, dm.support, contacts.distance, contacts.normal, contacts.point,
+                contacts.joint, contacts.other, contacts.other_joint, contacts.is_self,
+                (opts.repulsive_gain * scale, opts.self_repulsive_gain * scale),
+                (opts.influence_distance, opts.self_influence_distance), moment)
         f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
                                           opts.joint_limit_gain)
         if self.virtual_obstacles:
@@ -363,24 +361,10 @@ class PotentialField:
             f_lim, u_lim = f_lim + f_virt, u_lim + u_virt
         if self.goal.q is not None and self.virtual_target is None and opts.joint_attractive_gain:
             err = q - self.goal.q
-            f_lim = f_lim - opts.joint_attractive_gain * err
+            f_lim -= opts.joint_attractive_gain * err
             u_lim += 0.5 * opts.joint_attractive_gain * float(err @ err)
-        state = FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
-                           goal_distance, contacts)
-        return state, points
-
-    def _repulsion(self, q: np.ndarray, c: Contacts, goal_distance: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Forces, application points and joints of the repulsion, and its potential."""
-        scale = self._goal_scale(q, goal_distance)
-        mag, u_rep = fields.repulsive(c.distance, self._pair_gain[c.pair] * scale,
-                                      self._pair_influence[c.pair])
-        force = mag[:, None] * c.normal
-        selfs = np.flatnonzero(c.is_self)
-        points = np.concatenate([c.point, c.other[selfs]])
-        forces = np.concatenate([force, -force[selfs]])
-        joints = np.concatenate([c.joint, c.other_joint[selfs]])
-        return forces, points, joints, u_rep
+        return FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
+                          goal_distance, contacts)
 
     def _goal_scale(self, q: np.ndarray, goal_distance: float) -> float:
         """Repulsion factor that vanishes at the goal (1 far from it)."""
@@ -398,11 +382,9 @@ class PotentialField:
         ``scale`` (<= 1) shortens the step; the planner halves it when a step would raise the
         potential (a backtracking line search), so the descent settles instead of oscillating.
         """
-        dq = (self.options.step_gain * scale) * state.moment
-        size = float(np.abs(dq).max()) if dq.size else 0.0
-        if size > self.options.max_step * scale:
-            dq *= self.options.max_step * scale / size
-        return np.clip(q + dq, self.lower, self.upper)
+        opts = self.options
+        return _bounded_step(q, state.moment, opts.step_gain * scale, opts.max_step * scale,
+                             self.lower, self.upper)
 
     # ------------------------------------------------------------------ straight segments
     def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
@@ -423,11 +405,24 @@ class PotentialField:
                 dm.set_time(t0 + (k + 1) * self.options.dt)
             q = qa + (qb - qa) * ((k + 1) / n)
             dm.update(q)
-            contacts = dm.contacts(*dm.joint_poses(), within=margin + 1e-9)
+            contacts = dm.contacts(within=margin + 1e-9)
             if contacts.distance.size and contacts.distance.min() <= margin:
                 return None
             clear[k] = contacts.clearance
         return clear
+
+
+@njit(cache=True)
+def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover - compiled
+    """``clip(q + gain M, lower, upper)`` with ``|gain M|_inf`` capped at ``max_step`` (rad)."""
+    size = 0.0
+    for k in range(q.shape[0]):
+        size = max(size, abs(gain * moment[k]))
+    ratio = max_step / size if size > max_step else 1.0
+    out = np.empty_like(q)
+    for k in range(q.shape[0]):
+        out[k] = min(max(q[k] + gain * moment[k] * ratio, lower[k]), upper[k])
+    return out
 
 
 def _bisection_order(n: int) -> list[int]:

@@ -179,7 +179,7 @@ class _MarginChecker(CollisionChecker):
     def clearance(self, q: np.ndarray) -> tuple[float, int]:
         """Planner-geometry clearance (m) at ``q`` and its pair (-1 if none computed)."""
         self._dm.update(q)
-        c = self._dm.contacts(*self._dm.joint_poses())
+        c = self._dm.contacts()
         env = np.flatnonzero(~c.is_self)
         if env.size == 0:
             return c.lower_bound, -1

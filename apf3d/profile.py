@@ -75,23 +75,17 @@ def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str,
         best = dict.fromkeys(names, np.inf)
         for _ in range(repeats):
             t = [time.perf_counter()]
-            dm.update(q)
+            pin.computeJointJacobians(dm.model, dm.data, q)
             t.append(time.perf_counter())
-            rot, trans = dm.joint_poses()
+            dm._read_poses()
             t.append(time.perf_counter())
-            centers = dm.robot_sphere_centers(rot, trans)
-            env, lower = dm._env_candidates(centers)
-            sel = dm._self_candidates(centers)
+            broad = dm._broad()
             t.append(time.perf_counter())
-            pairs = np.concatenate([dm._env_pairs[env], dm._self_pairs[sel]])
-            if pairs.size:
-                pin.updateGeometryPlacements(dm.model, dm.data, dm.geom_model, dm.geom_data)
-            dm._narrow_phase(pairs, int(env.size), lower)
+            contacts = dm._narrow_phase(*broad)
             t.append(time.perf_counter())
-            state, _ = field.evaluate(q)
+            state = field.field_state(q, field._points(), contacts)
             field.step(q, state)
-            t_eval = time.perf_counter() - t[4]
-            t.append(t[4] + max(0.0, t_eval - (t[4] - t[0])))
+            t.append(time.perf_counter())
             for k, name in enumerate(names):
                 best[name] = min(best[name], t[k + 1] - t[k])
         for name in names:

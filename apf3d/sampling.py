@@ -476,5 +476,5 @@ def _clearances(robot: Robot, obstacles: Sequence[Obstacle], path: np.ndarray) -
     out = np.empty(len(path))
     for i, q in enumerate(path):
         dm.update(q)
-        out[i] = dm.contacts(*dm.joint_poses()).clearance
+        out[i] = dm.contacts().clearance
     return out

@@ -1068,7 +1068,7 @@ def _control_segments(scene: Any, path: np.ndarray, influence: float,
         if times is not None:
             dm.set_time(float(times[i]))
         dm.update(q)
-        c = dm.contacts(*dm.joint_poses())
+        c = dm.contacts()
         out.append([(p, o, float(d)) for p, o, d in zip(c.point, c.other, c.distance,
                                                          strict=True)])
     return out

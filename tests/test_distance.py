@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import coal
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -17,7 +18,7 @@ def _sphere(name, pos, r):
 
 def _contacts(dm, q):
     dm.update(q)
-    return dm.contacts(*dm.joint_poses())
+    return dm.contacts()
 
 
 def test_planar_link_to_sphere_closed_form(planar3):
@@ -55,7 +56,7 @@ def test_penetration_is_negative_and_normal_points_out(planar3):
 
 def _all_env_distances(dm, q):
     dm.update(q)
-    c = dm.contacts(*dm.joint_poses())
+    c = dm.contacts()
     return {int(p): d for p, d, s in zip(c.pair, c.distance, c.is_self, strict=True)}
 
 
@@ -72,7 +73,7 @@ def test_distance_gradient_finite_differences(panda, mode):
                        self_influence_distance=0.05)
     q = panda.q0 + rng.normal(size=7) * 0.2
     dm.update(q)
-    c = dm.contacts(*dm.joint_poses())
+    c = dm.contacts()
     assert c.pair.size > 3
     rows = point_rows(dm.data, dm.support, c.point, c.normal, c.joint)
     rows_other = point_rows(dm.data, dm.support, c.other, -c.normal, c.other_joint)
@@ -109,23 +110,54 @@ def test_point_jacobians_finite_differences(ur5):
         np.testing.assert_allclose(jac[:, :, k], fd, atol=1e-6)
 
 
-def test_broad_phase_misses_no_pair_inside_influence(panda):
-    """Every pair that coal puts inside Q* is among the computed contacts."""
+def _brute_force_env(robot, obstacles, q):
+    """{(link geometry index, obstacle index): distance} over every pair, with coal directly."""
+    model, data = robot.model, robot.model.createData()
+    gdata = pin.GeometryData(robot.collision_model)
+    pin.updateGeometryPlacements(model, data, robot.collision_model, gdata, q)
+    out = {}
+    for g, shape in enumerate(robot.distance_shapes):
+        pose = gdata.oMg[g]
+        tf = coal.Transform3s(pose.rotation, pose.translation)
+        for k, obs in enumerate(obstacles):
+            res = coal.DistanceResult()
+            coal.distance(shape, tf, obs.convex_geometry(),
+                          coal.Transform3s(obs.placement.rotation, obs.placement.translation),
+                          coal.DistanceRequest(), res)
+            out[g, k] = res.min_distance
+    return out
+
+
+@pytest.mark.parametrize("kind, count", [("box", 12), ("sphere", 60), ("capsule", 30)])
+def test_broad_phase_misses_no_pair_inside_influence(panda, kind, count):
+    """Every pair that coal puts inside Q* is among the computed contacts, with coal's distance;
+    the clearance lower bound is below every pair left out. With 60 spheres the capsule
+    refinement of the broad phase runs."""
     rng = np.random.default_rng(5)
-    obstacles = [Obstacle(name=f"b{i}", type="box", position=p,
-                          half_extents=rng.uniform(0.02, 0.2, 3))
-                 for i, p in enumerate(rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.0], (12, 3)))]
+    obstacles = []
+    for i, p in enumerate(rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.0], (count, 3))):
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        obstacles.append(Obstacle(name=f"o{i}", type=kind, position=p, quaternion_xyzw=quat,
+                                  half_extents=rng.uniform(0.02, 0.2, 3),
+                                  radius=rng.uniform(0.02, 0.08),
+                                  length=rng.uniform(0.05, 0.3)))
     dm = DistanceModel(panda, obstacles, influence_distance=0.1, self_influence_distance=0.0)
-    for _ in range(20):
+    n_obs = len(obstacles)
+    for _ in range(12):
         q = pin.randomConfiguration(panda.model)
         dm.update(q)
-        c = dm.contacts(*dm.joint_poses())
-        pin.updateGeometryPlacements(dm.model, dm.data, dm.geom_model, dm.geom_data)
-        computed = set(c.pair.tolist())
-        for k in range(len(dm.geom_model.collisionPairs)):
-            d = pin.computeDistance(dm.geom_model, dm.geom_data, k).min_distance
+        c = dm.contacts()
+        computed = dict(zip(c.pair.tolist(), c.distance.tolist(), strict=True))
+        for (g, k), d in _brute_force_env(panda, obstacles, q).items():
+            pair = g * n_obs + k
+            assert dm.pair_names(pair) == (panda.link_names[g], f"o{k}")
             if d <= 0.1:
-                assert k in computed, dm.pair_names(k)
+                assert pair in computed, dm.pair_names(pair)
+            if pair in computed:
+                assert computed[pair] == pytest.approx(d, abs=1e-6)
+            else:
+                assert c.lower_bound <= d + 1e-9
         if c.pair.size:
             assert c.clearance <= c.distance.min() + 1e-12
 

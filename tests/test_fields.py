@@ -71,10 +71,6 @@ def test_joint_limit_force_is_minus_gradient():
     assert force[0] > 0 and force[1] < 0 and force[2] == 0.0
 
 
-def test_cross_matches_numpy():
-    a, b = RNG.normal(size=(6, 3)), RNG.normal(size=(6, 3))
-    np.testing.assert_allclose(fields.cross(a, b), np.cross(a, b), atol=1e-12)
-
 
 def test_joint_moment_matches_frame_jacobians(panda):
     """eq. 15 with pinocchio's own point Jacobians (an independent computation)."""
