@@ -93,11 +93,44 @@ def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str,
     return {name: float(np.median(v)) for name, v in times.items()}
 
 
+#: Obstacles per pinocchio GeometryModel of the brute-force floor: adding an object to one
+#: costs O(n^2) (pinocchio resizes its collision-pair mapping), so 10000 obstacles would take
+#: hours to set up; chunks of this size hold every robot-obstacle pair all the same.
+FLOOR_CHUNK = 500
+
+
 def _brute_force_us(robot: Robot, obstacles: list[Obstacle], qs: np.ndarray, repeats: int
                     ) -> float:
-    """Median microseconds of the bare C++ calls over every robot-obstacle pair."""
+    """Median microseconds of the bare C++ calls over every robot-obstacle pair.
+
+    The obstacles are split into GeometryModels of :data:`FLOOR_CHUNK` (each also holding the
+    robot's shapes): one ``computeJointJacobians + updateFramePlacements``, then
+    ``updateGeometryPlacements + computeDistances`` per chunk.
+    """
     model = robot.model
     data = model.createData()
+    chunks = [_floor_model(robot, obstacles[i:i + FLOOR_CHUNK])
+              for i in range(0, len(obstacles), FLOOR_CHUNK)] or [_floor_model(robot, [])]
+    out = []
+    for q in qs:
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            for gm, gd in chunks:
+                pin.updateGeometryPlacements(model, data, gm, gd)
+                if gm.collisionPairs:
+                    pin.computeDistances(gm, gd)
+            best = min(best, time.perf_counter() - t0)
+        out.append(1e6 * best)
+    return float(np.median(out))
+
+
+def _floor_model(robot: Robot, obstacles: list[Obstacle]
+                 ) -> tuple[pin.GeometryModel, pin.GeometryData]:
+    """The robot's convex shapes and ``obstacles`` in one GeometryModel, every robot-obstacle
+    pair a collision pair."""
     gm = pin.GeometryModel()
     for obj, shape in zip(robot.collision_model.geometryObjects, robot.distance_shapes,
                           strict=True):
@@ -110,20 +143,7 @@ def _brute_force_us(robot: Robot, obstacles: list[Obstacle], qs: np.ndarray, rep
     for r in range(n_robot):
         for o in range(n_robot, n_robot + len(obstacles)):
             gm.addCollisionPair(pin.CollisionPair(r, o))
-    gd = pin.GeometryData(gm)
-    out = []
-    for q in qs:
-        best = np.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            pin.computeJointJacobians(model, data, q)
-            pin.updateFramePlacements(model, data)
-            pin.updateGeometryPlacements(model, data, gm, gd)
-            if obstacles:
-                pin.computeDistances(gm, gd)
-            best = min(best, time.perf_counter() - t0)
-        out.append(1e6 * best)
-    return float(np.median(out))
+    return gm, pin.GeometryData(gm)
 
 
 def format_profile(rows: list[dict[str, Any]]) -> str:

@@ -22,7 +22,12 @@ RESOLUTION = 0.01
 
 
 class CollisionChecker:
-    """Exact collision checks of one robot among static obstacles.
+    """Exact collision checks of one robot among obstacles.
+
+    The robot's own collision model (a pinocchio ``GeometryModel``, its self pairs among its
+    collision pairs) is checked against the obstacles in a separate coal dynamic AABB tree, so
+    that setting up n obstacles costs O(n log n) (a pinocchio ``GeometryModel`` costs O(n^2) per
+    added object), and one check is two C++ calls whatever the number of obstacles.
 
     Args:
         robot: the robot (its ``collision_model`` is used as is).
@@ -35,32 +40,28 @@ class CollisionChecker:
         self.robot = robot
         self.data = robot.model.createData()
         self.geom_model = pin.GeometryModel(robot.collision_model)
-        n_robot = len(robot.collision_model.geometryObjects)
-        self._labels = list(robot.link_names)
-        self._moving = [(n_robot + k, o) for k, o in enumerate(obstacles) if o.is_moving]
-        for obs in obstacles:
-            self.geom_model.addGeometryObject(
-                pin.GeometryObject(f"obstacle:{obs.name}", 0, 0, obs.placement, obs.geometry()))
-            self._labels.append(obs.name)
-        self._is_self: list[bool] = []
-        for r in range(n_robot):
-            for o in range(n_robot, len(self._labels)):
-                self.geom_model.addCollisionPair(pin.CollisionPair(r, o))
-                self._is_self.append(False)
+        self.geom_model.removeAllCollisionPairs()
         if self_collision:
             for a, b in robot.self_pairs:
                 self.geom_model.addCollisionPair(pin.CollisionPair(a, b))
-                self._is_self.append(True)
         self.geom_data = pin.GeometryData(self.geom_model)
         for request in self.geom_data.collisionRequests:
             # a cached GJK guess makes a reused checker answer differently from a fresh one
             # within ~1e-6 m of contact: every check starts from the same guess instead
             request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
-        # coal's dynamic AABB tree: the same answers as checking every pair (tests compare
-        # them), about 8x faster for the Panda among ten obstacles.
-        self._broad = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
-            robot.model, self.geom_model, self.geom_data) if self.geom_model.collisionPairs \
-            else None
+        self._robot = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
+            robot.model, self.geom_model, self.geom_data)
+        self._links = self._robot.getCollisionObjects()
+        self.obstacles = tuple(obstacles)
+        self._objects = [coal.CollisionObject(o.geometry(), _transform(o.placement))
+                         for o in self.obstacles]
+        self._moving = [k for k, o in enumerate(self.obstacles) if o.is_moving]
+        self._world = coal.DynamicAABBTreeCollisionManager()
+        if self._objects:
+            self._world.registerObjects(self._objects)
+        self._world.setup()
+        self._request = coal.CollisionRequest()
+        self._request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
 
     @property
     def has_moving_obstacles(self) -> bool:
@@ -69,32 +70,57 @@ class CollisionChecker:
 
     def set_time(self, t: float) -> None:
         """Place the moving obstacles at time ``t`` (s)."""
-        objs = self.geom_model.geometryObjects
-        for g, obs in self._moving:
-            objs[g].placement = obs.placement_at(t)
+        for k in self._moving:
+            obj = self._objects[k]
+            obj.setTransform(_transform(self.obstacles[k].placement_at(t)))
+            obj.computeAABB()
+        if self._moving:
+            self._world.update()
 
-    def collides(self, q: np.ndarray) -> bool:
-        """True when some pair collides at ``q`` (broad phase, then exact narrow phase)."""
-        if self._broad is None:
-            return False
+    def _place(self, q: np.ndarray) -> None:
         pin.updateGeometryPlacements(self.robot.model, self.data, self.geom_model,
                                      self.geom_data, q)
-        self._broad.update(False)
-        return bool(pin.computeCollisions(self._broad, True))
+        self._robot.update(False)
+
+    def _hits_world(self) -> bool:
+        if not self._objects:
+            return False
+        callback = coal.CollisionCallBackDefault()
+        callback.data.request = self._request
+        self._robot.getManager().collide(self._world, callback)
+        return bool(callback.data.result.isCollision())
+
+    def _hits_self(self, q: np.ndarray) -> bool:
+        return bool(self.geom_model.collisionPairs) and bool(pin.computeCollisions(
+            self.robot.model, self.data, self.geom_model, self.geom_data, q, True))
+
+    def collides(self, q: np.ndarray) -> bool:
+        """True when the robot touches an obstacle or itself at ``q``."""
+        self._place(q)
+        return self._hits_world() or self._hits_self(q)
 
     def first_collision(self, q: np.ndarray) -> tuple[str, str, bool] | None:
-        """(link, other, is_self) of the first colliding pair at ``q``, or None."""
-        if not self.collides(q):
-            return None
-        hit = pin.computeCollisions(self.robot.model, self.data, self.geom_model, self.geom_data,
-                                    q, True)
-        if not hit:  # pragma: no cover - the broad phase and the pair loop disagree
-            return None
-        for k, res in enumerate(self.geom_data.collisionResults):
-            if res.isCollision():
-                cp = self.geom_model.collisionPairs[k]
-                return self._labels[cp.first], self._labels[cp.second], self._is_self[k]
-        return None  # pragma: no cover - computeCollisions said there was one
+        """(link, other, is_self) of the first colliding pair at ``q``, or None: links in
+        collision-model order against obstacles in scene order, then the self pairs."""
+        self._place(q)
+        if self._hits_world():
+            for g, link in enumerate(self._links):
+                callback = coal.CollisionCallBackDefault()
+                callback.data.request = self._request
+                self._world.collide(link, callback)
+                if not callback.data.result.isCollision():
+                    continue
+                for obs, obj in zip(self.obstacles, self._objects, strict=True):
+                    result = coal.CollisionResult()
+                    if coal.collide(link, obj, self._request, result):
+                        return self.robot.link_names[g], obs.name, False
+        if self._hits_self(q):
+            for k, res in enumerate(self.geom_data.collisionResults):
+                if res.isCollision():
+                    cp = self.geom_model.collisionPairs[k]
+                    names = self.robot.link_names
+                    return names[cp.first], names[cp.second], True
+        return None
 
     def check_path(self, path: np.ndarray, resolution: float = RESOLUTION,
                    t: np.ndarray | None = None) -> Validation:
@@ -116,6 +142,10 @@ class CollisionChecker:
                 link, other, is_self = hit
                 return Validation(False, checks, Collision(step, link, other, q.copy(), is_self))
         return Validation(True, checks)
+
+
+def _transform(pose: pin.SE3) -> coal.Transform3s:
+    return coal.Transform3s(pose.rotation, pose.translation)
 
 
 def _dense(path: np.ndarray, resolution: float):

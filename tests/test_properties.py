@@ -707,13 +707,6 @@ def test_thousands_of_obstacles_load_quickly(scene_dir: Path) -> None:
     assert time.perf_counter() - t0 < 5.0
 
 
-@pytest.mark.xfail(strict=True, raises=Hang, reason=(
-    "validate.py CollisionChecker.__init__ and distance.py DistanceModel._add_obstacle add every "
-    "obstacle with pin.GeometryModel.addGeometryObject, which is O(n^2) per call (pinocchio "
-    "resizes its collision-pair mapping): 500 obstacles 0.09 s, 1000 1.2 s, 2000 14 s per "
-    "model; plan() builds three checkers and two distance models, so 2000 far-away spheres "
-    "take minutes (3000: 193 s for 50 iterations). Fix: keep the obstacles out of the "
-    "pinocchio GeometryModel (coal CollisionObjects in a coal broad-phase manager)."))
 def test_thousands_of_obstacles_plan_quickly(scene_dir: Path) -> None:
     data = planar_scene()
     data["obstacles"] = _many_spheres(THOUSANDS)

@@ -219,7 +219,8 @@ def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path, wall_scene: Sc
 
 
 def test_broad_phase_agrees_with_every_pair(panda):
-    """The AABB-tree check gives the same answer as checking every collision pair."""
+    """The AABB-tree check gives the same answer as checking every pair of one pinocchio
+    GeometryModel holding the robot and the obstacles, and names a colliding pair."""
     import pinocchio as pin
 
     from apf3d.scene import Obstacle
@@ -230,11 +231,30 @@ def test_broad_phase_agrees_with_every_pair(panda):
                           half_extents=rng.uniform(0.02, 0.15, 3))
                  for i, p in enumerate(rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.0], (10, 3)))]
     checker = CollisionChecker(panda, obstacles)
+    every = pin.GeometryModel(panda.collision_model)
+    every.removeAllCollisionPairs()
+    n_robot = len(panda.collision_model.geometryObjects)
+    for obs in obstacles:
+        every.addGeometryObject(pin.GeometryObject(obs.name, 0, 0, obs.placement,
+                                                   obs.geometry()))
+    for r in range(n_robot):
+        for o in range(n_robot, n_robot + len(obstacles)):
+            every.addCollisionPair(pin.CollisionPair(r, o))
+    for a, b in panda.self_pairs:
+        every.addCollisionPair(pin.CollisionPair(a, b))
+    every_data = pin.GeometryData(every)
+    data = panda.model.createData()
     hits = 0
-    for _ in range(150):
-        q = pin.randomConfiguration(panda.model)
-        every = pin.computeCollisions(panda.model, checker.data, checker.geom_model,
-                                      checker.geom_data, q, False)
-        assert checker.collides(q) == bool(every)
-        hits += bool(every)
+    for q in rng.uniform(panda.lower, panda.upper, size=(150, panda.nq)):
+        expected = pin.computeCollisions(panda.model, data, every, every_data, q, False)
+        assert checker.collides(q) == bool(expected)
+        hit = checker.first_collision(q)
+        assert (hit is not None) == bool(expected)
+        if hit is not None:
+            names = [*panda.link_names, *(o.name for o in obstacles)]
+            pairs = {(names[cp.first], names[cp.second])
+                     for cp, res in zip(every.collisionPairs, every_data.collisionResults,
+                                        strict=True) if res.isCollision()}
+            assert hit[:2] in pairs
+        hits += bool(expected)
     assert 10 < hits < 140
