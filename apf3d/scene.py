@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,7 +23,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from apf3d.exceptions import Apf3dError, SceneError
+from apf3d import meshes
+from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError
 from apf3d.robot import EXAMPLE_ROBOTS, Robot
 
 OBSTACLE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
@@ -39,6 +41,19 @@ _OBSTACLE_KEYS = {"name", "type", "position", "quaternion_xyzw", "radius", "half
 _SCENE_KEYS = {"name", "robot", "start", "goal", "obstacles", "planner", "description"}
 _ROBOT_KEYS = {"name", "urdf", "srdf", "package_dirs", "locked_joints", "end_effector"}
 _GOAL_KEYS = {"q", "position", "orientation_xyzw"}
+
+#: Largest |coordinate| (m) of an obstacle's position or waypoint. Far beyond any arm's reach;
+#: coal's bounding volumes collapse in float64 around 1e15 m.
+MAX_COORDINATE = 1e6
+#: Largest speed (m/s) of an obstacle's velocity.
+MAX_SPEED = 1e3
+#: Largest angular speed (rad/s) of an obstacle's angular velocity.
+MAX_ANGULAR_SPEED = 1e3
+#: A moving obstacle is held within this box (m) however long it moves (see
+#: :meth:`Obstacle.placement_at`).
+FAR_AWAY = 1e9
+#: Mesh scale factors must lie within these bounds.
+MIN_SCALE, MAX_SCALE = 1e-6, 1e6
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,7 +94,9 @@ class Obstacle:
     def placement_at(self, t: float) -> pin.SE3:
         """World pose at time ``t`` (s): constant linear and angular velocity (about the
         obstacle's centre, world frame), or linear interpolation between timed waypoints
-        (held before the first and after the last)."""
+        (held before the first and after the last). An obstacle moving at constant velocity
+        stops at :data:`FAR_AWAY` m from the origin (long after it left every arm's reach;
+        coal's bounding volumes fail further out)."""
         base = self.placement
         if not self.is_moving:
             return base
@@ -88,6 +105,7 @@ class Obstacle:
             pos = np.array([np.interp(t, wp[:, 0], wp[:, k]) for k in (1, 2, 3)])
             return pin.SE3(base.rotation, pos)
         pos = base.translation + (self.velocity if self.velocity is not None else 0.0) * t
+        pos = np.clip(pos, -FAR_AWAY, FAR_AWAY)
         rot = base.rotation
         if self.angular_velocity is not None:
             rot = pin.exp3(np.asarray(self.angular_velocity, dtype=float) * t) @ rot
@@ -117,8 +135,7 @@ class Obstacle:
         """A convex shape for distance queries: the primitive, or the hull of a mesh."""
         shape = self.geometry()
         if isinstance(shape, coal.BVHModelBase):
-            shape.buildConvexHull(True, "Qt")
-            return shape.convex
+            return meshes.convex_hull(shape)  # thickened when flat (qhull crashes on those)
         return shape
 
     def to_dict(self) -> dict[str, Any]:
@@ -177,8 +194,9 @@ def load_scene(path: str | Path) -> Scene:
 
     Raises:
         SceneError: the file is missing, unreadable or invalid (names file, key, reason).
+        InvalidParameter: ``path`` is not a path.
     """
-    path = Path(path)
+    path = _as_path(path)
     data = _read_file(path, "toml")
     return scene_from_dict(data, file=path)
 
@@ -190,13 +208,13 @@ def load_problem_set(path: str | Path) -> list[Scene]:
         SceneError: the file or one of its problems is invalid. To keep the valid problems of a
             set with a few invalid ones (a benchmark), use :func:`load_problem_entry`.
     """
-    _, problems = _problem_set_header(Path(path))
+    _, problems = _problem_set_header(_as_path(path))
     return [load_problem_entry(path, i) for i in range(len(problems))]
 
 
 def load_problem_entry(path: str | Path, index: int) -> Scene:
     """Problem ``index`` of a problem-set/1 file, or the scene of a TOML file (index 0)."""
-    path = Path(path)
+    path = _as_path(path)
     if path.suffix.lower() != ".json":
         if index != 0:
             raise SceneError(str(path), None, f"a TOML scene has one problem, not {index + 1}")
@@ -205,6 +223,13 @@ def load_problem_entry(path: str | Path, index: int) -> Scene:
     if not 0 <= index < len(problems):
         raise SceneError(str(path), "problems", f"no problem {index} (has {len(problems)})")
     return _problem(_Ctx(path), robot, problems[index], f"problems[{index}]", set_name)
+
+
+def _as_path(path: object) -> Path:
+    """``path`` as a Path; InvalidParameter (not a bare TypeError) for anything else."""
+    if not isinstance(path, str | os.PathLike):
+        raise InvalidParameter(f"a scene file must be a path (str or os.PathLike), got {path!r}")
+    return Path(path)
 
 
 def _problem_set_header(path: Path) -> tuple[tuple[Robot, str], list[Any]]:
@@ -234,7 +259,7 @@ def _cached_header(file: str, mtime_ns: int) -> tuple[tuple[Robot, str], list[An
 
 def load_any(path: str | Path) -> list[Scene]:
     """Load a TOML scene (one problem) or a problem-set/1 JSON file, by extension."""
-    path = Path(path)
+    path = _as_path(path)
     if path.suffix.lower() == ".json":
         return load_problem_set(path)
     return [load_scene(path)]
@@ -414,9 +439,22 @@ def _goal(ctx: _Ctx, robot: Robot, value: Any) -> Goal:
 
 def _quaternion(ctx: _Ctx, value: Any, key: str) -> np.ndarray:
     quat = ctx.vector(value, key, 4)
+    out = unit_quaternion(quat)
+    if out is None:
+        raise ctx.error(key, "zero quaternion")
+    return out
+
+
+def unit_quaternion(quat: np.ndarray) -> np.ndarray | None:
+    """``quat`` normalised, or None for a zero quaternion (norm below 1e-9). Huge components
+    (beyond ~1e154, where the norm overflows) are divided by the largest one first."""
+    quat = np.asarray(quat, dtype=float)
+    big = float(np.max(np.abs(quat)))
+    if big > 1e150:  # the norm would overflow (then it is at least 1 after the division)
+        quat = quat / big
     norm = float(np.linalg.norm(quat))
     if norm < 1e-9:
-        raise ctx.error(key, "zero quaternion")
+        return None
     return quat / norm
 
 
@@ -464,7 +502,53 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
         args["half_extents"] = ctx.vector(item["half_extents"], f"{key}.half_extents", 3, True)
     if kind == "mesh":
         args.update(_mesh_args(ctx, item, key))
-    return Obstacle(**args)
+    obstacle = Obstacle(**args)
+    bad = out_of_bounds(obstacle)
+    if bad is not None:
+        raise ctx.error(f"{key}.{bad[0]}", bad[1])
+    return obstacle
+
+
+def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
+    """The first value of ``obs`` beyond the scene's bounds, as (key, reason), or None.
+
+    Positions and waypoints must lie within :data:`MAX_COORDINATE` m of the origin, speeds
+    within :data:`MAX_SPEED` m/s and :data:`MAX_ANGULAR_SPEED` rad/s: an arm is not planned
+    among obstacles light years away, and coal's bounding volumes break down there. Used by the
+    scene loader and by :func:`apf3d.planner.plan` for scenes built in Python.
+    """
+    def vectors(name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
+        value = getattr(obs, name)
+        if value is None:
+            return []
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            return f"must be numbers, got {value!r}"
+        if name == "waypoints":
+            if arr.ndim != 2 or arr.shape[1:] != (4,) or not np.all(np.isfinite(arr)):
+                return f"must be finite [t, x, y, z] rows, got shape {arr.shape}"
+            return [(f"{name}[{i}]", row[1:]) for i, row in enumerate(arr)]
+        if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+            return f"must be {n} finite numbers, got {value!r}"
+        return [(name, arr)]
+
+    limits = (("waypoints", MAX_COORDINATE, "coordinate", "m"),
+              ("position", MAX_COORDINATE, "coordinate", "m"),
+              ("velocity", MAX_SPEED, "speed", "m/s"),
+              ("angular_velocity", MAX_ANGULAR_SPEED, "angular speed", "rad/s"))
+    for name, limit, what, unit in limits:
+        items = vectors(name, 3)
+        if isinstance(items, str):
+            return name, items
+        for key, arr in items:
+            value = float(np.max(np.abs(arr)))
+            if what != "coordinate" and value > 0:  # a norm that does not overflow
+                value *= float(np.linalg.norm(arr / value))
+            if value > limit:
+                return key, f"{what} {value:.6g} {unit} is beyond the scene's bounds " \
+                    f"({limit:.0e} {unit})"
+    return None
 
 
 def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
@@ -488,16 +572,37 @@ def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]
 
 
 def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
+    """The mesh file and scale, checked so that neither assimp nor qhull sees a file they hang
+    or crash on (see :mod:`apf3d.meshes`): header counts that fit in the file, a sane scale,
+    finite vertices within reach that span a surface (flat meshes are fine: their hull is
+    thickened)."""
     path = _resolve(ctx, item["file"], f"{key}.file")
     scale = ctx.vector(item.get("scale", [1.0, 1.0, 1.0]), f"{key}.scale", 3, positive=True)
+    for i, s in enumerate(scale):
+        if not MIN_SCALE <= s <= MAX_SCALE:
+            raise ctx.error(f"{key}.scale[{i}]", f"must be within [{MIN_SCALE:.0e}, "
+                            f"{MAX_SCALE:.0e}], got {s:.6g}")
     try:
+        meshes.check_mesh_file(path)
         mesh = _load_mesh(str(path), tuple(float(s) for s in scale))
+    except InvalidParameter as exc:
+        raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc}") from exc
+    except OSError as exc:
+        raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc.strerror or exc}"
+                        ) from exc
     except Exception as exc:  # coal raises bare RuntimeError/ValueError on bad files
         raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc}") from exc
     if mesh.num_tris == 0:
         raise ctx.error(f"{key}.file", f"mesh {path} has no triangles")
-    if not np.all(np.isfinite(np.asarray(mesh.vertices()))):
-        raise ctx.error(f"{key}.file", f"mesh {path} has non-finite vertices")
+    vertices = np.asarray(mesh.vertices(), dtype=float).reshape(-1, 3)
+    try:
+        meshes.check_vertices(vertices)
+    except InvalidParameter as exc:
+        raise ctx.error(f"{key}.file", f"mesh {path}: {exc}") from exc
+    extents, _ = meshes.principal_extents(vertices)
+    if extents[1] < meshes.min_thickness(extents):
+        raise ctx.error(f"{key}.file", f"mesh {path} has no surface: its vertices (scaled) are "
+                        f"collinear or coincide (extents {extents[0]:.3g}, {extents[1]:.3g} m)")
     return {"file": path, "scale": scale}
 
 
@@ -527,7 +632,7 @@ def _planner_table(ctx: _Ctx, value: Any, key: str) -> dict[str, Any]:
 
     try:
         PlannerOptions.from_mapping(value)
-    except (Apf3dError, TypeError) as exc:
+    except Apf3dError as exc:
         bad = next((k for k in value if k not in PlannerOptions.__dataclass_fields__), None)
         raise ctx.error(f"{key}.{bad}" if bad else key, str(exc)) from exc
     return dict(value)

@@ -375,7 +375,7 @@ ERRORS: list[tuple[str, Mutation, str, str]] = [
     ("mesh-file-is-a-folder", obstacle(4, file="meshes"), r"obstacles\[4\]\.file",
      r"file not found: .*meshes"),
     ("random-bytes-stl", obstacle(4, file="meshes/random.stl"), r"obstacles\[4\]\.file",
-     r"cannot read mesh .*random\.stl: .*Could not load resource"),
+     r"cannot read mesh .*random\.stl: binary STL header claims \d+ triangles"),
     ("text-stl", obstacle(4, file="meshes/text.stl"), r"obstacles\[4\]\.file",
      r"cannot read mesh .*text\.stl"),
     ("empty-obj", obstacle(4, file="meshes/empty.obj"), r"obstacles\[4\]\.file",
