@@ -20,6 +20,7 @@ network access is needed.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 import sysconfig
@@ -32,6 +33,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from apf3d import meshes
 from apf3d.exceptions import FrameNotFound, InvalidParameter, RobotNotFound
 
 logger = logging.getLogger(__name__)
@@ -87,6 +89,9 @@ class Robot:
                 otherwise), ``"ur5"`` (6 DoF) or ``"planar3"`` (the paper's planar 3-DoF arm).
             locked_joints: joint name -> value (m or rad) of joints held fixed.
         """
+        if not isinstance(name, str):
+            raise InvalidParameter(f"a robot name must be a string, got {name!r}; valid names: "
+                                   f"{', '.join(EXAMPLE_ROBOTS)}")
         if name == "planar3":
             if locked_joints:
                 raise InvalidParameter("planar3 has no joints to lock")
@@ -254,8 +259,17 @@ class Robot:
         return pin.SE3(data.oMf[self.end_effector_id])
 
     def check_configuration(self, q: object, what: str = "q") -> np.ndarray:
-        """Return ``q`` as a float array after checking its length, finiteness and limits."""
-        arr = np.asarray(q, dtype=float)
+        """Return ``q`` as a float array after checking its length, finiteness and limits.
+
+        Raises:
+            InvalidParameter: ``q`` is not numbers of the right shape, or outside the limits.
+        """
+        if isinstance(q, str | bytes | Mapping):  # np.asarray("1.5", dtype=float) is 1.5
+            raise InvalidParameter(f"{what} must be {self.nq} numbers, got {q!r}")
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise InvalidParameter(f"{what} must be {self.nq} numbers, got {q!r}") from exc
         if arr.shape != (self.nq,):
             raise InvalidParameter(
                 f"{what} must have shape ({self.nq},) for {self.name} "
@@ -335,20 +349,40 @@ def _lock_joints(
     vis: pin.GeometryModel,
     locked: Mapping[str, float],
 ) -> tuple[pin.Model, pin.GeometryModel, pin.GeometryModel, np.ndarray]:
-    """Remove the locked joints; returns the reduced model, geometries and the full ``q_ref``."""
+    """Remove the locked joints; returns the reduced model, geometries and the full ``q_ref``.
+
+    A locked value may lie outside the joint's limits by up to their span (MotionBenchMaker opens
+    the Panda fingers to 0.065 m, past the URDF's 0.04 m), not further: a finger 5 m from the
+    hand, or at 1e300 m where coal's bounding volumes break down, is an InvalidParameter.
+    """
     q_ref = pin.neutral(model)
     ids = []
     for jname, value in locked.items():
         if not model.existJointName(jname):
             names = ", ".join(model.names[1:])
             raise FrameNotFound(f"locked joint {jname!r} not in the model; joints: {names}")
-        value = float(value)
+        raw = value
+        try:
+            if isinstance(raw, bool | str | bytes):
+                raise TypeError
+            value = float(raw)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise InvalidParameter(f"locked joint {jname!r}: value must be a number, "
+                                   f"got {raw!r}") from exc
         if not np.isfinite(value):
             raise InvalidParameter(f"locked joint {jname!r}: value {value} is not finite")
         jid = model.getJointId(jname)
         if model.joints[jid].nq != 1:
             raise InvalidParameter(f"locked joint {jname!r}: only 1-DoF joints can be locked")
-        q_ref[model.joints[jid].idx_q] = value
+        idx = model.joints[jid].idx_q
+        lower, upper = float(model.lowerPositionLimit[idx]), float(model.upperPositionLimit[idx])
+        slack = upper - lower if math.isfinite(upper - lower) else 0.0
+        if not lower - slack - 1e-9 <= value <= upper + slack + 1e-9:
+            raise InvalidParameter(
+                f"locked joint {jname!r} = {value:.6g} is outside its limits [{lower:.6g}, "
+                f"{upper:.6g}] by more than their span (allowed: [{lower - slack:.6g}, "
+                f"{upper + slack:.6g}])")
+        q_ref[idx] = value
         ids.append(jid)
     if not ids:
         return model, col, vis, q_ref
@@ -384,8 +418,7 @@ def _convex_shape(geom: pin.GeometryObject) -> coal.CollisionGeometry:
     """A convex shape for distance queries: the hull of a mesh, or the primitive itself."""
     shape = geom.geometry
     if isinstance(shape, coal.BVHModelBase):
-        shape.buildConvexHull(True, "Qt")
-        return shape.convex
+        return meshes.convex_hull(shape)  # thickened when flat (qhull crashes on those)
     return shape
 
 
