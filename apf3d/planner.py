@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -40,12 +41,17 @@ from apf3d.escape import ESCAPE_STRATEGIES, EscapeContext, MinimumDetector, make
 from apf3d.exceptions import InvalidParameter
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
 from apf3d.robot import ControlPoint, Robot
-from apf3d.scene import Goal, Scene
+from apf3d.scene import Goal, Scene, out_of_bounds
 
 logger = logging.getLogger(__name__)
 
 #: Smallest step scale of the backtracking line search.
 MIN_STEP_SCALE = 1.0 / 64.0
+#: Largest magnitude of a numeric option (``seed`` excepted): larger values are mistakes, and
+#: overflow deques, clocks and counts (``progress_window = 2**63``).
+MAX_OPTION = 10**9
+#: Seeds are integers in ``[0, MAX_SEED)`` (``np.random.default_rng`` refuses negative ones).
+MAX_SEED = 2**64
 
 
 @dataclass(frozen=True)
@@ -95,7 +101,9 @@ class PlannerOptions:
         progress_window: iterations without 2 % progress in goal distance that count as a
             local minimum (also the oscillation window).
         validate: validate the path on the exact geometry (``success`` requires it).
-        seed: seed of every random choice (escapes).
+        seed: seed of every random choice (escapes), an integer in ``[0, 2**64)``.
+
+    Every other number must be finite and at most :data:`MAX_OPTION` (1e9) in magnitude.
     """
 
     control_points: str = "nearest"
@@ -142,8 +150,13 @@ class PlannerOptions:
                 raise InvalidParameter(f"{f.name} must be true or false, got {value!r}")
             if f.type == "int" and not isinstance(value, int):
                 raise InvalidParameter(f"{f.name} must be an integer, got {value!r}")
-            if f.type == "float" and not np.isfinite(value):
+            if f.type == "float" and not _finite(value):
                 raise InvalidParameter(f"{f.name} must be finite, got {value!r}")
+            if f.type in ("float", "int") and f.name != "seed" and abs(value) > MAX_OPTION:
+                raise InvalidParameter(f"{f.name} must be at most {MAX_OPTION:.0e} in magnitude, "
+                                       f"got {value!r}")
+        if not 0 <= self.seed < MAX_SEED:
+            raise InvalidParameter(f"seed must be an integer in [0, 2**64), got {self.seed!r}")
         for name in ("attractive_gain", "conic_distance", "influence_distance", "step_gain",
                      "max_step", "max_iterations", "joint_tolerance", "position_tolerance",
                      "orientation_tolerance", "orientation_point_offset", "dt"):
@@ -159,8 +172,11 @@ class PlannerOptions:
                 raise InvalidParameter(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
     def _check_escapes(self) -> None:
-        if isinstance(self.escapes, str) or not all(isinstance(e, str) for e in self.escapes):
-            raise InvalidParameter(f"escapes must be a list of names, got {self.escapes!r}")
+        if not isinstance(self.escapes, list | tuple) or \
+                not all(isinstance(e, str) for e in self.escapes):
+            raise InvalidParameter(f"escapes must be a list of names of "
+                                   f"{', '.join(ESCAPE_STRATEGIES)}, got {self.escapes!r}")
+        object.__setattr__(self, "escapes", tuple(self.escapes))
         make_strategies(self.escapes)
         if self.max_escapes < 0 or self.progress_window < 1:
             raise InvalidParameter("max_escapes must be >= 0 and progress_window >= 1")
@@ -178,6 +194,14 @@ class PlannerOptions:
         if isinstance(values.get("escapes"), list):
             values["escapes"] = tuple(values["escapes"])
         return dataclasses.replace(base or cls(), **values)
+
+
+def _finite(value: float) -> bool:
+    """math.isfinite for any int or float (an int beyond the float range is not finite)."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 class FieldState(NamedTuple):
@@ -563,6 +587,9 @@ def _check_obstacle(obs: Any) -> None:
         value = np.asarray(getattr(obs, key), dtype=float)
         if not np.all(np.isfinite(value)) or np.any(value <= 0):
             raise InvalidParameter(f"obstacle {obs.name}: {key} must be positive, got {value}")
+    bad = out_of_bounds(obs)  # the loader's check: coal fails on obstacles light years away
+    if bad is not None:
+        raise InvalidParameter(f"obstacle {obs.name}: {bad[0]}: {bad[1]}")
 
 
 def _make_descent(field: PotentialField, scene: Scene, start: np.ndarray,
