@@ -457,8 +457,12 @@ def _timed_candidate(
             continue
         duration = traj.duration
         t, q, _, _ = traj.sample(rate_hz)
-        check = validate_path(robot, obstacles, q, resolution=resolution,
-                              t=t if moving else None)
+        try:
+            check = validate_path(robot, obstacles, q, resolution=resolution,
+                                  t=t if moving else None)
+        except InvalidParameter as exc:  # a spline around a path along a joint limit
+            reason = f"the sampled trajectory ({traj.duration:.3f} s) is invalid: {exc}"
+            continue
         if check.valid:
             return traj, "", duration
         c = check.collision

@@ -8,6 +8,8 @@ between two checks, and runs boolean collision checks (environment and self).
 
 from __future__ import annotations
 
+import math
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -19,6 +21,13 @@ from apf3d.scene import Obstacle, Scene
 
 #: Default maximum joint motion (rad) between two collision checks.
 RESOLUTION = 0.01
+#: Bounds of the resolution (rad): below, the checks never end; above, only the rows are checked
+#: anyway.
+MIN_RESOLUTION, MAX_RESOLUTION = 1e-6, 1e6
+#: Most collision checks one :func:`validate_path` call may need (minutes of checks).
+MAX_CHECKS = 10**7
+#: Rows may leave the joint limits by this much (rad or m) (the start and goal checks' slack).
+LIMIT_TOLERANCE = 1e-9
 
 
 class CollisionChecker:
@@ -143,14 +152,21 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
 
     Returns:
         A :class:`~apf3d.result.Validation` naming the first collision (row, link, obstacle).
+
+    Raises:
+        InvalidParameter: ``path`` is not an (N, nq) array of finite numbers inside the joint
+            limits (within :data:`LIMIT_TOLERANCE`), ``resolution`` is not a number in
+            ``[MIN_RESOLUTION, MAX_RESOLUTION]``, or more than :data:`MAX_CHECKS` checks would be
+            needed (a :class:`~apf3d.exceptions.DimensionMismatch` for a wrong shape).
     """
-    path = np.asarray(path, dtype=float)
-    if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
-        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {path.shape}")
-    if not np.all(np.isfinite(path)):
-        raise InvalidParameter("path has non-finite values")
-    if not np.isfinite(resolution) or resolution <= 0:
-        raise InvalidParameter(f"resolution must be positive, got {resolution}")
+    path = _checked_path(robot, path)
+    resolution = _checked_resolution(resolution)
+    deltas = np.max(np.abs(np.diff(path, axis=0)), axis=1, initial=0.0)
+    checks = 1 + float(np.sum(np.maximum(np.ceil(deltas / resolution - 1e-9), 1.0)))  # _dense
+    if checks > MAX_CHECKS:
+        raise InvalidParameter(f"validating this path at resolution {resolution:.3g} needs "
+                               f"{checks:.3g} collision checks, more than {MAX_CHECKS:.0e}: "
+                               "use a coarser resolution")
     obstacles = scene.obstacles if isinstance(scene, Scene) else tuple(scene)
     if any(o.is_moving for o in obstacles):
         if t is None:
@@ -160,6 +176,41 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
             raise DimensionMismatch(f"t must be {len(path)} non-decreasing finite times, "
                                     f"got shape {t.shape}")
     return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution, t)
+
+
+def _checked_path(robot: Robot, path: object) -> np.ndarray:
+    if isinstance(path, str | bytes):
+        raise InvalidParameter(f"path must be an (N, {robot.nq}) array of numbers, got {path!r}")
+    try:
+        arr = np.asarray(path, dtype=float)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InvalidParameter(f"path must be an (N, {robot.nq}) array of numbers, "
+                               f"got {type(path).__name__}: {exc}") from exc
+    if arr.ndim != 2 or arr.shape[1] != robot.nq or len(arr) == 0:
+        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidParameter("path has non-finite values")
+    outside = (arr < robot.lower - LIMIT_TOLERANCE) | (arr > robot.upper + LIMIT_TOLERANCE)
+    if np.any(outside):
+        row, j = (int(k) for k in np.argwhere(outside)[0])
+        raise InvalidParameter(
+            f"path row {row}: joint {robot.joint_names[j]} = {arr[row, j]:.6g} is outside its "
+            f"limits [{robot.lower[j]:.6g}, {robot.upper[j]:.6g}]")
+    return arr
+
+
+def _checked_resolution(resolution: object) -> float:
+    if isinstance(resolution, bool) or \
+            not isinstance(resolution, int | float | np.integer | np.floating):
+        raise InvalidParameter(f"resolution must be a number (rad), got {resolution!r}")
+    try:
+        value = float(resolution)
+    except OverflowError:
+        value = math.inf
+    if not MIN_RESOLUTION <= value <= MAX_RESOLUTION:  # also NaN
+        raise InvalidParameter(f"resolution must be within [{MIN_RESOLUTION:.0e}, "
+                               f"{MAX_RESOLUTION:.0e}] rad, got {resolution!r}")
+    return value
 
 
 def check_endpoints(scene: Scene) -> None:

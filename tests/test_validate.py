@@ -137,7 +137,8 @@ def test_non_finite_path(wall_scene: Scene, bad: float) -> None:
 @pytest.mark.parametrize("resolution", [0.0, -0.01])
 def test_non_positive_resolution(wall_scene: Scene, resolution: float) -> None:
     path = np.array([ready(-0.8), ready(-0.7)])
-    with pytest.raises(InvalidParameter, match=f"resolution must be positive, got {resolution}"):
+    with pytest.raises(InvalidParameter,
+                       match=rf"resolution must be within \[1e-06, 1e\+06\] rad, got {resolution}"):
         validate_path(wall_scene.robot, wall_scene, path, resolution=resolution)
 
 
