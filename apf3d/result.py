@@ -5,12 +5,15 @@ from __future__ import annotations
 import enum
 import json
 import os
+import stat
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from apf3d.exceptions import InvalidParameter
 
 
 class PlanStatus(enum.Enum):
@@ -177,10 +180,26 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` atomically: a temporary file in the same folder, flushed to
     disk, then ``os.replace``; a failed or interrupted write never leaves a truncated file.
 
+    A symlink is kept: the file it points to is replaced (the temporary file goes next to
+    that file). Character devices and FIFOs (``/dev/null``, ``/dev/stdout``, a named pipe) are
+    written directly, not replaced (so not atomically; a FIFO nobody reads from is an error, not
+    a wait); any other existing file that is not a regular file (a block device, a socket) is
+    refused with :class:`~apf3d.exceptions.InvalidParameter`.
+
     The file gets the usual permissions (0o666 minus the umask), unlike ``tempfile.mkstemp``'s
-    0o600.
+    0o600. Returns ``path``.
     """
-    target = Path(os.fspath(path))
+    given = Path(os.fspath(path))
+    try:
+        mode = os.stat(given).st_mode  # follows symlinks
+    except FileNotFoundError:
+        mode = None  # a new file, or a symlink to one
+    if mode is not None and (stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)):
+        _write_directly(given, text)
+        return given
+    if mode is not None and not stat.S_ISREG(mode):
+        raise InvalidParameter(f"cannot write {given}: not a regular file")
+    target = Path(os.path.realpath(given))
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
@@ -192,4 +211,12 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return target
+    return given
+
+
+def _write_directly(path: Path, text: str) -> None:
+    """Write to a character device or a FIFO (opened without blocking: no reader -> ENXIO)."""
+    fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+    os.set_blocking(fd, True)
+    with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+        fh.write(text)
