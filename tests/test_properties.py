@@ -7,10 +7,11 @@ The contract under test (README, "Scenes" and "Command line"):
 * nothing hangs: every example runs under a hypothesis deadline and a hard per-example alarm;
 * ``apf3d plan FILE`` on invalid input exits 2 with exactly one line on stderr, no traceback.
 
-Known library bugs are pinned by the ``xfail(strict=True)`` tests at the end of this file (they
-start failing, i.e. XPASS, once the bug is fixed). So that the properties stay green meanwhile,
-the generated inputs skip exactly those inputs (``_known_bug_*`` below, each naming its xfail
-test): remove a filter together with its xfail marker when the bug is fixed.
+Known library bugs are pinned by ``xfail(strict=True)`` tests (they start failing, i.e. XPASS,
+once the bug is fixed). So that the properties stay green meanwhile, the generated inputs may
+skip exactly those inputs with an ``assume`` naming the xfail test: remove the filter together
+with the marker when the bug is fixed. The bugs fixed so far keep their tests as regression
+tests at the end of this file (no generated input is filtered any more).
 
 Hypothesis runs derandomized without an example database (no files in the repository, the same
 examples on every run); the whole file runs in well under a minute.
@@ -289,72 +290,6 @@ def _get(data: Any, path: tuple) -> Any:
     return data
 
 
-# --------------------------------------------------------------- known bugs (see xfail tests)
-def _numbers(value: Any) -> Iterator[float]:
-    if isinstance(value, bool):
-        return
-    if isinstance(value, int | float):
-        yield float(value) if abs(value) < 2**1023 else math.inf
-    elif isinstance(value, list | tuple):
-        for v in value:
-            yield from _numbers(v)
-    elif isinstance(value, dict):
-        for v in value.values():
-            yield from _numbers(v)
-
-
-def _known_bug_in_scene(data: Any) -> str | None:
-    """The name of the xfail test of a known bug this input would hit, or None."""
-    if not isinstance(data, dict):
-        return None
-    obstacles = data.get("obstacles")
-    if isinstance(obstacles, list):
-        for item in obstacles:
-            if not isinstance(item, dict):
-                continue
-            for key in ("position", "velocity", "waypoints", "angular_velocity"):
-                if any(math.isfinite(x) and abs(x) >= 1e12 for x in _numbers(item.get(key))):
-                    return "test_bug_far_obstacle_crashes_the_collision_checker"
-            if item.get("type") == "mesh":
-                scale = [x for x in _numbers(item.get("scale", [1.0]))]
-                if any(not (1e-4 <= abs(s) <= 1e4) for s in scale if math.isfinite(s)):
-                    return "test_bug_degenerate_mesh_hull_kills_the_process"
-            quat = item.get("quaternion_xyzw")
-            if any(math.isfinite(x) and abs(x) > 1e150 for x in _numbers(quat)):
-                return "test_bug_huge_quaternion_becomes_a_zero_quaternion"
-    goal = data.get("goal")
-    if isinstance(goal, dict) and any(math.isfinite(x) and abs(x) > 1e150
-                                      for x in _numbers(goal.get("orientation_xyzw"))):
-        return "test_bug_huge_quaternion_becomes_a_zero_quaternion"
-    robot = data.get("robot")
-    if isinstance(robot, dict) and isinstance(robot.get("locked_joints"), dict):
-        if any(math.isfinite(x) and abs(x) >= 1.0 for x in _numbers(robot["locked_joints"])):
-            return "test_bug_locked_joint_values_are_not_checked_against_limits"
-    planner = data.get("planner")
-    if isinstance(planner, dict):
-        return _known_bug_in_options(planner)
-    return None
-
-
-def _known_bug_in_options(options: Any) -> str | None:
-    if not isinstance(options, dict):
-        return None
-    seed = options.get("seed")
-    if isinstance(seed, int) and not isinstance(seed, bool) and seed < 0:
-        return "test_bug_negative_seed_crashes_the_planner"
-    window = options.get("progress_window")
-    if isinstance(window, int) and window >= 2**62:
-        return "test_bug_huge_progress_window_overflows"
-    escapes = options.get("escapes")
-    if "escapes" in options and not isinstance(escapes, list | tuple | str | dict):
-        return "test_bug_planner_options_raise_type_errors"
-    for k, v in options.items():
-        if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 2**63 and k not in (
-                "max_iterations", "max_escapes", "progress_window", "seed"):
-            return "test_bug_planner_options_raise_type_errors"
-    return None
-
-
 # ------------------------------------------------------------------------------ assertions
 def check_scene_error(exc: SceneError, path: Path, mutations: list[tuple] | None = None) -> None:
     """A SceneError names the file and (for a parsed file) the key."""
@@ -400,7 +335,6 @@ def plan_or_apf3d_error(scene: Scene, options: dict[str, Any] | None = None) -> 
 @given(case=mutated_scenes())
 def test_mutated_scene_files_raise_scene_errors(scene_dir: Path, case: tuple) -> None:
     data, mutations = case
-    assume(_known_bug_in_scene(data) is None)
     path = write_scene(scene_dir, data)
     with time_limit(PER_EXAMPLE_S):
         try:
@@ -437,7 +371,6 @@ def numeric_mutations(draw: st.DrawFn) -> tuple[dict[str, Any], list[tuple]]:
 @given(case=numeric_mutations())
 def test_numeric_extremes_load_or_fail_cleanly_and_plan(scene_dir: Path, case: tuple) -> None:
     data, mutations = case
-    assume(_known_bug_in_scene(data) is None)
     path = write_scene(scene_dir, data)
     with time_limit(PER_EXAMPLE_S):
         try:
@@ -498,12 +431,7 @@ def test_generated_mesh_files(scene_dir: Path, vertices: list, faces: list, ext:
             check_scene_error(exc, path)
             assert exc.key == "obstacles[4].file", exc
             return
-        verts = np.asarray(scene.obstacles[4].geometry().vertices(), dtype=float)
-        spread = np.linalg.svd(verts - verts.mean(axis=0), compute_uv=False)
-        # test_bug_degenerate_mesh_hull_kills_the_process: flat meshes segfault in coal's hull
-        assume(len(spread) == 3 and spread[2] > 1e-4 * max(spread[0], 1e-12)
-               and np.abs(verts).max() < 1e4)
-        plan_or_apf3d_error(scene)
+        plan_or_apf3d_error(scene)  # flat meshes too: their hull is thickened
 
 
 @_settings(12)
@@ -523,10 +451,7 @@ def test_truncated_binary_stl(scene_dir: Path, count: int, tail: bytes, solid: b
             check_scene_error(exc, path)
             assert exc.key == "obstacles[4].file"
             return
-    verts = np.asarray(scene.obstacles[4].geometry().vertices(), dtype=float)
-    spread = np.linalg.svd(verts - verts.mean(axis=0), compute_uv=False)
-    assume(len(spread) == 3 and spread[2] > 1e-4 * max(spread[0], 1e-12))
-    plan_or_apf3d_error(scene)
+        plan_or_apf3d_error(scene)
 
 
 # ---------------------------------------------------------------- start and goal, limits
@@ -610,7 +535,6 @@ def planar(scene_dir: Path) -> Scene:
                                min_size=1, max_size=3))
 def test_planner_options(planar: Scene, options: dict[str, Any]) -> None:
     """Bad options raise InvalidParameter (PlannerOptions, plan); good ones give a result."""
-    assume(_known_bug_in_options(options) is None)
     if isinstance(options.get("max_iterations"), int) and options["max_iterations"] > 50:
         options["max_iterations"] = 50  # a valid huge cap only takes long
     options.setdefault("max_iterations", 30)
@@ -639,10 +563,6 @@ def test_validate_path_arguments(planar: Scene, shape: tuple, data: st.DataObjec
     n = int(np.prod(shape)) if shape else 1
     flat = data.draw(st.lists(ARRAY_VALUES, min_size=n, max_size=n))
     path = np.array(flat, dtype=float).reshape(shape)
-    if path.ndim == 2 and path.shape[0] > 1 and np.all(np.isfinite(path)) \
-            and isinstance(resolution, float | int) and np.isfinite(resolution) and resolution > 0:
-        # test_bug_validate_path_unbounded_checks: the check count is max|dq| / resolution
-        assume(np.max(np.abs(np.diff(path, axis=0))) / resolution < 2e4)
     with time_limit(PER_EXAMPLE_S):
         try:
             check = validate_path(planar.robot, planar, path, resolution)
@@ -658,13 +578,10 @@ def test_check_configuration_and_plan_api(planar: Scene, q: Any) -> None:
     """Scene objects built in Python (not from a file): the start is checked by plan."""
     try:
         arr = planar.robot.check_configuration(q, "start")
-    except InvalidParameter:
+    except InvalidParameter:  # ragged nested lists too
         with pytest.raises(Apf3dError):
-            plan(dataclasses.replace(planar, start=np.asarray(q, dtype=float)),
-                 {"max_iterations": 5})
+            plan(dataclasses.replace(planar, start=q), {"max_iterations": 5})
         return
-    except ValueError:  # ragged nested lists: numpy refuses them before apf3d sees them
-        assume(False)
     plan_or_apf3d_error(dataclasses.replace(planar, start=arr), {"max_iterations": 5})
 
 
@@ -748,7 +665,6 @@ def assert_one_line_error(code: int, out: str, err: str, pattern: str = "") -> N
 def test_cli_plan_on_generated_scenes(scene_dir: Path, case: tuple) -> None:
     """In process: invalid -> exit 2, one line naming the file; valid -> 0 or 1, no stderr."""
     data, _ = case
-    assume(_known_bug_in_scene(data) is None)
     path = write_scene(scene_dir, data)
     with time_limit(PER_EXAMPLE_S):
         code, out, err = run_main(["plan", str(path), "--set", "max_iterations=15"])
@@ -763,7 +679,6 @@ def test_cli_plan_on_generated_scenes(scene_dir: Path, case: tuple) -> None:
 def test_cli_plan_subprocess_on_generated_scenes(scene_dir: Path, case: tuple) -> None:
     """The real exit code and stderr of ``python -m apf3d.cli plan FILE``."""
     data, _ = case
-    assume(_known_bug_in_scene(data) is None)
     path = write_scene(scene_dir, data)
     try:
         load_scene(path)
@@ -785,11 +700,6 @@ def test_cli_plan_subprocess_on_generated_scenes(scene_dir: Path, case: tuple) -
                                       "1e300", '["nope"]', "9" * 25]),
                      st.integers(-(2**64), 2**64).map(str), _text))
 def test_cli_set_values(scene_dir: Path, key: str, raw: str) -> None:
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    assume(_known_bug_in_options({key.strip(): value}) is None)
     with time_limit(PER_EXAMPLE_S):
         code, out, err = run_main(["plan", str(scene_dir / "planar.toml"), "--set",
                                    f"{key}={raw}", "--set", "max_iterations=10"])
@@ -969,7 +879,7 @@ def test_unwritable_output_is_a_clear_error(tmp_path: Path, scene_dir: Path, fla
         assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
 
 
-# ============================================================ known bugs: xfail(strict=True)
+# ======================================== fixed bugs (were xfail(strict=True)): regressions
 def _planar(**changes: Any) -> dict[str, Any]:
     data = planar_scene()
     data["obstacles"] = data["obstacles"][:4]
@@ -977,13 +887,6 @@ def _planar(**changes: Any) -> dict[str, Any]:
     return data
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scene.py _obstacle accepts any finite position, but validate.py CollisionChecker.collides "
-    "(coal DynamicAABBTree broad phase, self._broad.update) raises a bare ValueError 'The "
-    "bounding volume has a negative volume' once a coordinate reaches ~1e16 m (the AABB "
-    "collapses in float64); also from velocity/waypoints and from a huge locked joint. `apf3d "
-    "plan` prints a traceback. Fix: reject |coordinate| > e.g. 1e6 m at load (SceneError naming "
-    "obstacles[i].position), or catch it in CollisionChecker/DistanceModel."))
 @pytest.mark.parametrize("obstacle", [
     {"name": "far", "type": "sphere", "position": [1e16, 0.0, 0.0], "radius": 0.1},
     {"name": "far", "type": "sphere", "position": [2.0, 2.0, 0.0], "radius": 0.1,
@@ -991,7 +894,7 @@ def _planar(**changes: Any) -> dict[str, Any]:
     {"name": "far", "type": "box", "half_extents": [0.1, 0.1, 0.1],
      "waypoints": [[0.0, 2.0, 2.0, 0.0], [1.0, 1e20, 2.0, 0.0]]},
 ], ids=["position", "velocity", "waypoints"])
-def test_bug_far_obstacle_crashes_the_collision_checker(tmp_path: Path,
+def test_far_obstacles_are_rejected(tmp_path: Path,
                                                         obstacle: dict[str, Any]) -> None:
     path = write_scene(tmp_path, _planar(obstacles=[obstacle]))
     try:
@@ -1008,20 +911,12 @@ raise SystemExit(main(["plan", sys.argv[1], "--set", "max_iterations=5"]))
 """
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scene.py Obstacle.convex_geometry calls shape.buildConvexHull(True, 'Qt') on any mesh; "
-    "for a flat mesh (a single quad: a wall or a table top as a plane), a very thin scale "
-    "(scale = [1e-9, 1, 1]) or a huge one (1e300) coal/Qhull SEGFAULTS, killing `apf3d plan` "
-    "(exit -11, from distance.py DistanceModel._add_obstacle); three collinear vertices raise a "
-    "bare coal ValueError instead. Fix: at load (_mesh_args), reject meshes whose vertices do "
-    "not span 3D (SVD of the centred vertices) and scales outside a sane range, or build the "
-    "hull with 'QJ' (joggle) / thicken flat meshes."))
 @pytest.mark.parametrize("mesh, scale", [
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n", [0.1, 0.1, 0.1]),
     (CUBE_OBJ, [1e-9, 0.1, 0.1]),
     ("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", [0.1, 0.1, 0.1]),
 ], ids=["flat-quad", "thin-scale", "collinear"])
-def test_bug_degenerate_mesh_hull_kills_the_process(tmp_path: Path, mesh: str,
+def test_degenerate_meshes_never_crash_the_process(tmp_path: Path, mesh: str,
                                                     scale: list[float]) -> None:
     (tmp_path / "m.obj").write_text(mesh)
     data = _planar()
@@ -1035,12 +930,7 @@ def test_bug_degenerate_mesh_hull_kills_the_process(tmp_path: Path, mesh: str,
     assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) <= 1, proc.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scene.py _mesh_args hands the file to coal.MeshLoader (assimp) unchecked: a 60-byte PLY "
-    "whose header claims 'element vertex 99999999999' makes the loader spin for minutes "
-    "(load_scene never returns; `apf3d plan` hangs). Fix: sanity-check PLY/STL element "
-    "counts against the file size before loading, or load meshes with a size/time limit."))
-def test_bug_mesh_loader_hangs_on_a_lying_ply_header(tmp_path: Path) -> None:
+def test_lying_ply_header_does_not_hang(tmp_path: Path) -> None:
     (tmp_path / "m.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 99999999999\n"
                                      b"property float x\nend_header\n")
     data = _planar()
@@ -1056,14 +946,8 @@ def test_bug_mesh_loader_hangs_on_a_lying_ply_header(tmp_path: Path) -> None:
         pytest.fail("load_scene did not return within 5 s")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scene.py _quaternion normalises with np.linalg.norm, which overflows to inf for "
-    "components > ~1.3e154: quaternion_xyzw = [1e300, 1e300, 0, 0] (a valid direction, 180 deg "
-    "about (1, 1, 0)) is silently stored as [0, 0, 0, 0], i.e. no rotation, and Obstacle.to_dict "
-    "then writes a zero quaternion that load rejects. Fix: divide by max(|q|) before the norm, "
-    "or reject non-finite norms."))
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_bug_huge_quaternion_becomes_a_zero_quaternion(tmp_path: Path) -> None:
+def test_huge_quaternion_is_normalised(tmp_path: Path) -> None:
     data = _planar()
     data["obstacles"][1]["quaternion_xyzw"] = [1e300, 1e300, 0.0, 0.0]
     try:
@@ -1074,64 +958,36 @@ def test_bug_huge_quaternion_becomes_a_zero_quaternion(tmp_path: Path) -> None:
                                [math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "robot.py _lock_joints checks that a locked value is finite but not that it is inside the "
-    "joint's limits: locked_joints = {panda_finger_joint1 = 5.0} (limits [0, 0.04] m) loads, "
-    "with the finger 5 m from the hand; 1e300 then crashes the collision checker. Fix: raise "
-    "InvalidParameter naming the joint and its limits in _lock_joints."))
-def test_bug_locked_joint_values_are_not_checked_against_limits(tmp_path: Path) -> None:
+def test_locked_joint_values_are_checked_against_limits(tmp_path: Path) -> None:
     data = panda_scene()
     data["robot"]["locked_joints"] = {"panda_finger_joint1": 5.0}
     with pytest.raises(SceneError, match=r"robot.*panda_finger_joint1.*limit"):
         load_scene(write_scene(tmp_path, data))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "planner.py PlannerOptions.__post_init__ accepts a negative seed; _Descent.__init__ then "
-    "calls np.random.default_rng(opts.seed) -> bare ValueError 'expected non-negative integer' "
-    "(from plan(), a scene's [planner] seed = -1, and `apf3d plan --set seed=-1`: traceback). "
-    "Fix: require seed >= 0 in __post_init__."))
-def test_bug_negative_seed_crashes_the_planner(scene_dir: Path) -> None:
+def test_negative_seed_is_invalid(scene_dir: Path) -> None:
     with pytest.raises(InvalidParameter, match="seed"):
         PlannerOptions(seed=-1)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "planner.py PlannerOptions.__post_init__ bounds progress_window below only; escape.py "
-    "MinimumDetector.reset builds deque(maxlen=window + 1) -> bare OverflowError for "
-    "progress_window >= 2**63 (plan(), `--set progress_window=1e22`-style ints: traceback). "
-    "Fix: cap progress_window (e.g. <= max_iterations or 10**9) in __post_init__."))
-def test_bug_huge_progress_window_overflows(planar: Scene) -> None:
+def test_huge_progress_window_is_invalid(planar: Scene) -> None:
     with pytest.raises(InvalidParameter):
         plan(planar, {"progress_window": 2**63, "max_iterations": 5})
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "planner.py PlannerOptions.__post_init__: np.isfinite(value) raises a bare TypeError for a "
-    "Python int >= 2**64 in a float field (step_gain = 10**30), and _check_escapes iterates "
-    "escapes without checking it is a list (escapes = 5 / null -> TypeError). Scene files hide "
-    "it (_planner_table catches TypeError) but plan(scene, {...}) and `apf3d plan --set "
-    "escapes=5` / `--set step_gain=100000000000000000000000` print a traceback. Fix: "
-    "math.isfinite(float(value)) guarded by OverflowError, and check escapes is a list/tuple."))
 @pytest.mark.parametrize("options", [{"step_gain": 10**30}, {"escapes": 5}, {"escapes": None}],
                          ids=["huge-int", "escapes-int", "escapes-null"])
-def test_bug_planner_options_raise_type_errors(scene_dir: Path, options: dict[str, Any]) -> None:
+def test_planner_options_never_raise_type_errors(scene_dir: Path, options: dict[str, Any]) -> None:
     code, out, err = run_main(["plan", str(scene_dir / "planar.toml"), "--set",
                                f"{next(iter(options))}={json.dumps(next(iter(options.values())))}"])
     assert_one_line_error(code, out, err)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "validate.py validate_path (and _dense) interpolate max|dq| / resolution checks per segment "
-    "with no bound and no joint-limit check: resolution = 1e-300, or a row with a joint at "
-    "1e300 rad, means ~1e300 collision checks (never returns). Fix: reject rows outside the "
-    "robot's joint limits (it would also catch a path that leaves the limits) and cap the "
-    "check count (or require resolution >= 1e-6 rad)."))
 @pytest.mark.parametrize("path, resolution", [
     ([PLANAR_START, [-1.5708, 1.5708, 1.0]], 1e-300),
     ([PLANAR_START, [-1.5708, 1.5708, 1e300]], 0.01),  # the short last link spins freely
 ], ids=["tiny-resolution", "huge-joint-value"])
-def test_bug_validate_path_unbounded_checks(planar: Scene, path: list, resolution: float) -> None:
+def test_validate_path_checks_are_bounded(planar: Scene, path: list, resolution: float) -> None:
     with time_limit(1.5):
         try:
             validate_path(planar.robot, planar, np.array(path), resolution)
@@ -1162,14 +1018,6 @@ def test_plan_accepts_a_list_start(planar: Scene) -> None:
     np.testing.assert_array_equal(result.path[0], planar.start)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Wrong argument types escape as bare TypeError/ValueError instead of InvalidParameter: "
-    "robot.py Robot.check_configuration('abc') / ({}) (np.asarray(q, dtype=float) unguarded), "
-    "validate.py validate_path(path='abc'), (resolution='a') and (resolution=2**70) (np.isfinite "
-    "on a str or an int >= 2**64), "
-    "Robot.from_example([]) (unhashable in the _EXAMPLES lookup), from_example('panda', "
-    "locked_joints={'panda_finger_joint1': 'x'}) (float('x') in _lock_joints) and "
-    "load_scene(123) (Path(123)). Fix: wrap the conversions and raise InvalidParameter."))
 @pytest.mark.parametrize("call", [
     lambda s: s.robot.check_configuration("abc"),
     lambda s: s.robot.check_configuration({}),
@@ -1182,19 +1030,12 @@ def test_plan_accepts_a_list_start(planar: Scene) -> None:
 ], ids=["check_configuration-str", "check_configuration-dict", "validate_path-str",
         "resolution-str", "resolution-huge-int", "from_example-list", "locked-joint-str",
         "load_scene-int"])
-def test_bug_wrong_argument_types_escape_as_builtin_errors(planar: Scene, call: Any) -> None:
+def test_wrong_argument_types_are_apf3d_errors(planar: Scene, call: Any) -> None:
     with pytest.raises(Apf3dError):
         call(planar)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "result.py write_text_atomic (and visualization._atomic_write) os.replace a temporary file "
-    "over whatever the path is: --out link.json where link.json is a symlink replaces the link "
-    "by a regular file (its target keeps the old result), and as root `--out /dev/stdout` or "
-    "`--out /dev/full` replaces the device node with a regular file (seen in this sandbox). "
-    "Fix: resolve symlinks first (Path(path).resolve()) and write non-regular files "
-    "(devices, FIFOs) directly, or refuse them."))
-def test_bug_atomic_write_replaces_symlinks(tmp_path: Path, planar: Scene) -> None:
+def test_atomic_write_keeps_symlinks(tmp_path: Path, planar: Scene) -> None:
     result = plan(planar, {"max_iterations": 5})
     real = tmp_path / "real.json"
     real.write_text("OLD")
@@ -1202,3 +1043,223 @@ def test_bug_atomic_write_replaces_symlinks(tmp_path: Path, planar: Scene) -> No
     link.symlink_to(real)
     result.save(link)
     assert link.is_symlink() and json.loads(real.read_text())["scene"] == "planar"
+
+
+# ------------------------------------------------- fixed bugs: what the tests above miss
+def _mesh_scene(tmp_path: Path, name: str, content: bytes | str, **obstacle: Any) -> Path:
+    mesh = tmp_path / name
+    mesh.write_bytes(content if isinstance(content, bytes) else content.encode())
+    data = _planar()
+    data["obstacles"].append({"name": "m", "type": "mesh", "file": name,
+                              "position": [0.0, -2.2, 0.0], **obstacle})
+    return write_scene(tmp_path, data)
+
+
+_PLY_HEAD = "ply\nformat {fmt} 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\n" \
+            "property float z\nelement face {nf}\nproperty list uchar int vertex_indices\n" \
+            "end_header\n"
+_TETRA = [(0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.0, 0.1, 0.0), (0.0, 0.0, 0.1)]
+_TETRA_FACES = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+
+
+def _binary_ply(nv: int, nf: int) -> bytes:
+    body = b"".join(struct.pack("<3f", *v) for v in _TETRA)
+    body += b"".join(struct.pack("<B3i", 3, *f) for f in _TETRA_FACES)
+    return _PLY_HEAD.format(fmt="binary_little_endian", nv=nv, nf=nf).encode() + body
+
+
+def _ascii_ply(nv: int, nf: int) -> str:
+    return (_PLY_HEAD.format(fmt="ascii", nv=nv, nf=nf)
+            + "".join(f"{x} {y} {z}\n" for x, y, z in _TETRA)
+            + "".join(f"3 {a} {b} {c}\n" for a, b, c in _TETRA_FACES))
+
+
+@pytest.mark.parametrize("name, content, pattern", [
+    ("bin.ply", _binary_ply(10**9, 4), r"PLY header claims 1000000000 vertex elements"),
+    ("bin_faces.ply", _binary_ply(4, 10**8), r"PLY header claims 100000000 face elements"),
+    ("faces.ply", _ascii_ply(4, 99999999), r"PLY header claims 99999999 face elements"),
+    ("no_end.ply", "ply\nformat ascii 1.0\nelement vertex 3\n", r"PLY header has no end_header"),
+    ("lie.off", "OFF\n99999999999 1 0\n0 0 0\n", r"OFF header claims 99999999999 vertices"),
+    ("lie.stl", b"binary".ljust(80, b"\0") + struct.pack("<I", 10**6) + bytes(100),
+     r"binary STL header claims 1000000 triangles"),
+], ids=["binary-ply-vertices", "binary-ply-faces", "ascii-ply-faces", "ply-no-end-header",
+        "off", "binary-stl"])
+def test_lying_mesh_headers_are_scene_errors(tmp_path: Path, name: str, content: bytes | str,
+                                             pattern: str) -> None:
+    path = _mesh_scene(tmp_path, name, content)
+    with time_limit(5.0), pytest.raises(SceneError) as info:
+        load_scene(path)
+    check_scene_error(info.value, path)
+    assert info.value.key == "obstacles[4].file"
+    assert re.search(rf"cannot read mesh .*{re.escape(name)}: {pattern}", str(info.value))
+
+
+@pytest.mark.parametrize("name, content", [
+    ("ok_bin.ply", _binary_ply(4, 4)), ("ok_ascii.ply", _ascii_ply(4, 4)),
+    ("ok.off", "OFF\n4 4 0\n" + "".join(f"{x} {y} {z}\n" for x, y, z in _TETRA)
+     + "".join(f"3 {a} {b} {c}\n" for a, b, c in _TETRA_FACES)),
+], ids=["binary-ply", "ascii-ply", "off"])
+def test_honest_mesh_headers_load(tmp_path: Path, name: str, content: bytes | str) -> None:
+    scene = load_scene(_mesh_scene(tmp_path, name, content))
+    assert scene.obstacles[4].geometry().num_tris == 4
+
+
+def test_flat_mesh_hull_is_thickened(tmp_path: Path) -> None:
+    """A single quad (a wall) loads; its convex hull is a thin slab, not a qhull crash."""
+    from apf3d import meshes
+
+    path = _mesh_scene(tmp_path, "wall.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"
+                       "f 1 2 3\nf 2 4 3\n", scale=[2.0, 2.0, 2.0])
+    hull = load_scene(path).obstacles[4].convex_geometry()
+    points = np.asarray(hull.points(), dtype=float)
+    # the largest principal extent of the 2 m square is between its side and its diagonal
+    thickness = np.ptp(points[:, 2]) / meshes.MIN_RELATIVE_HULL_THICKNESS
+    assert 2.0 - 1e-6 <= thickness <= 2.0 * 2**0.5 + 1e-6
+    assert np.ptp(points[:, 0]) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("obstacle, key, pattern", [
+    ({"file": "line.obj"}, "obstacles[4].file", r"no surface: its vertices .* are collinear"),
+    ({"file": "cube.obj", "scale": [1e-7, 1.0, 1.0]}, "obstacles[4].scale[0]",
+     r"must be within \[1e-06, 1e\+06\], got 1e-07"),
+    ({"file": "cube.obj", "scale": [1.0, 1e300, 1.0]}, "obstacles[4].scale[1]",
+     r"must be within \[1e-06, 1e\+06\]"),
+    ({"file": "far.obj"}, "obstacles[4].file", r"vertex coordinate of 1e\+07 m"),
+], ids=["collinear", "tiny-scale", "huge-scale", "far-vertex"])
+def test_degenerate_meshes_are_scene_errors(tmp_path: Path, obstacle: dict[str, Any], key: str,
+                                            pattern: str) -> None:
+    (tmp_path / "line.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "far.obj").write_text(CUBE_OBJ + "v 1e7 0 0\nf 1 2 9\n")
+    data = _planar()
+    data["obstacles"].append({"name": "m", "type": "mesh", "position": [0.0, -2.2, 0.0],
+                              **obstacle})
+    path = write_scene(tmp_path, data)
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    check_scene_error(info.value, path)
+    assert info.value.key == key and re.search(pattern, info.value.reason), info.value
+
+
+@pytest.mark.parametrize("changes, key, pattern", [
+    ({"position": [2.0, 1e7, 0.0]}, "obstacles[0].position", r"coordinate 1e\+07 m is beyond"),
+    ({"velocity": [0.0, 600.0, 801.0]}, "obstacles[0].velocity", r"speed 1000\.8 m/s"),
+    ({"velocity": [0.0, 0.0, 1e300]}, "obstacles[0].velocity", r"speed 1e\+300 m/s"),
+    ({"angular_velocity": [2e3, 0.0, 0.0]}, "obstacles[0].angular_velocity",
+     r"angular speed 2000 rad/s"),
+    ({"waypoints": [[0.0, 2.0, 2.0, 0.0], [1.0, 2.0, -2e6, 0.0]]}, "obstacles[0].waypoints[1]",
+     r"coordinate 2e\+06 m"),
+], ids=["position", "speed", "huge-speed", "angular-speed", "waypoint"])
+def test_obstacles_beyond_the_scene_bounds(tmp_path: Path, changes: dict[str, Any], key: str,
+                                           pattern: str) -> None:
+    obstacle = {"name": "o", "type": "sphere", "position": [2.0, 2.0, 0.0], "radius": 0.1}
+    obstacle.update(changes)
+    if "waypoints" in changes:
+        del obstacle["position"]
+    path = write_scene(tmp_path, _planar(obstacles=[obstacle]))
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    check_scene_error(info.value, path)
+    assert info.value.key == key and re.search(pattern, info.value.reason), info.value
+    assert_one_line_error(*run_main(["plan", str(path)]), re.escape(key))
+
+
+def test_obstacles_beyond_the_scene_bounds_in_python(planar: Scene) -> None:
+    far = Obstacle(name="far", type="sphere", position=np.array([1e16, 0.0, 0.0]), radius=0.1)
+    fast = Obstacle(name="fast", type="sphere", position=np.array([2.0, 2.0, 0.0]), radius=0.1,
+                    velocity=np.array([1e300, 0.0, 0.0]))
+    for obs, pattern in ((far, r"obstacle far: position: coordinate 1e\+16 m"),
+                         (fast, r"obstacle fast: velocity: speed 1e\+300 m/s")):
+        with pytest.raises(InvalidParameter, match=pattern):
+            plan(dataclasses.replace(planar, obstacles=(obs,)), {"max_iterations": 5})
+
+
+def test_a_long_run_keeps_moving_obstacles_in_range() -> None:
+    from apf3d.scene import FAR_AWAY
+
+    obs = Obstacle(name="o", type="sphere", position=np.zeros(3), radius=0.1,
+                   velocity=np.array([1e3, -1e3, 0.0]))
+    np.testing.assert_array_equal(obs.placement_at(1e15).translation, [FAR_AWAY, -FAR_AWAY, 0.0])
+    np.testing.assert_array_equal(obs.placement_at(2.0).translation, [2e3, -2e3, 0.0])
+
+
+def test_locked_joint_errors_name_the_joint() -> None:
+    with pytest.raises(InvalidParameter, match=r"locked joint 'panda_finger_joint1': value must "
+                                               r"be a number, got 'x'"):
+        apf3d.Robot.from_example("panda", locked_joints={"panda_finger_joint1": "x"})
+    with pytest.raises(InvalidParameter, match=r"locked joint 'panda_finger_joint2' = 0\.1 is "
+                                               r"outside its limits \[0, 0\.04\] by more than "
+                                               r"their span \(allowed: \[-0\.04, 0\.08\]\)"):
+        apf3d.Robot.from_example("panda", locked_joints={"panda_finger_joint2": 0.1})
+    apf3d.Robot.from_example("panda", locked_joints={"panda_finger_joint2": 0.065})  # MBM's
+    with pytest.raises(InvalidParameter, match=r"robot name must be a string, got \[\]"):
+        apf3d.Robot.from_example([])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("options, pattern", [
+    ({"seed": -1}, r"seed must be an integer in \[0, 2\*\*64\), got -1"),
+    ({"seed": 2**64}, r"seed must be an integer in \[0, 2\*\*64\)"),
+    ({"progress_window": 10**9 + 1}, r"progress_window must be at most 1e\+09"),
+    ({"max_iterations": 2**70}, r"max_iterations must be at most 1e\+09"),
+    ({"dt": 1e300}, r"dt must be at most 1e\+09"),
+    ({"step_gain": 10**400}, r"step_gain must be finite"),
+    ({"escapes": 5}, r"escapes must be a list of names of virtual_target"),
+    ({"escapes": None}, r"escapes must be a list of names"),
+], ids=["seed-negative", "seed-huge", "window", "iterations", "dt", "int-beyond-floats",
+        "escapes-int", "escapes-null"])
+def test_planner_option_bounds(options: dict[str, Any], pattern: str) -> None:
+    with pytest.raises(InvalidParameter, match=pattern):
+        PlannerOptions.from_mapping(options)
+
+
+def test_planner_options_keep_valid_extremes() -> None:
+    opts = PlannerOptions(seed=2**64 - 1, max_iterations=10**9, escapes=["random_walk"])
+    assert opts.escapes == ("random_walk",)
+
+
+@pytest.mark.parametrize("path, resolution, pattern", [
+    ([PLANAR_START, [-1.5708, 1.5708, 1.0]], 1e-7, r"resolution must be within \[1e-06, 1e\+06\]"),
+    ([PLANAR_START, [-1.5708, 1.5708, 1.0]], math.nan, r"resolution must be within"),
+    ([PLANAR_START, [-1.5708, 1.5708, 1.0]], True, r"resolution must be a number"),
+    ([PLANAR_START, [3.1, -3.1, 3.1]] * 3, 1e-6,
+     r"needs 2\.34e\+07 collision checks, more than 1e\+07"),
+    ([PLANAR_START, PLANAR_START, [-1.5708, 3.2, 0.0]], 0.01,
+     r"path row 2: joint joint2 = 3\.2 is outside its limits \[-3\.14159, 3\.14159\]"),
+], ids=["resolution-tiny", "resolution-nan", "resolution-bool", "too-many-checks",
+        "outside-limits"])
+def test_validate_path_bounds(planar: Scene, path: list, resolution: Any, pattern: str) -> None:
+    with time_limit(2.0), pytest.raises(InvalidParameter, match=pattern):
+        validate_path(planar.robot, planar, np.array(path), resolution)
+
+
+def test_validate_path_accepts_rows_on_the_limits(planar: Scene) -> None:
+    lower, upper = planar.robot.lower, planar.robot.upper
+    check = validate_path(planar.robot, [], np.array([lower, upper + 1e-10]), 1.0,
+                          self_collision=False)
+    assert check.valid and check.checks == 1 + 7  # 2 pi / 1 rad per check
+
+
+def test_atomic_write_to_devices_and_other_files(tmp_path: Path, planar: Scene) -> None:
+    """Character devices are written, not replaced; a FIFO without a reader is an error (not a
+    wait); sockets are refused; a dangling symlink gets its target written."""
+    import socket
+
+    from apf3d.result import write_text_atomic
+
+    assert write_text_atomic("/dev/null", "x") == Path("/dev/null")
+    assert Path("/dev/null").is_char_device()
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with time_limit(5.0), pytest.raises(OSError):
+        write_text_atomic(fifo, "x")
+    sock_path = tmp_path / "sock"
+    with socket.socket(socket.AF_UNIX) as sock:
+        sock.bind(str(sock_path))
+        with pytest.raises(InvalidParameter, match=r"cannot write .*sock: not a regular file"):
+            write_text_atomic(sock_path, "x")
+    dangling = tmp_path / "dangling.json"
+    dangling.symlink_to(tmp_path / "new.json")
+    write_text_atomic(dangling, "NEW")
+    assert dangling.is_symlink() and (tmp_path / "new.json").read_text() == "NEW"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dangling.json", "fifo", "new.json",
+                                                          "sock"]
