@@ -54,6 +54,9 @@ MAX_ANGULAR_SPEED = 1e3
 FAR_AWAY = 1e9
 #: Mesh scale factors must lie within these bounds.
 MIN_SCALE, MAX_SCALE = 1e-6, 1e6
+#: Sizes (m) of primitive obstacles (radius, length, half extents) must lie within these bounds:
+#: coal's bounding-volume trees fail on a sphere of radius 5e-324 m.
+MIN_SIZE, MAX_SIZE = 1e-6, 1e6
 
 
 @dataclass(frozen=True, eq=False)
@@ -513,8 +516,9 @@ def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
     """The first value of ``obs`` beyond the scene's bounds, as (key, reason), or None.
 
     Positions and waypoints must lie within :data:`MAX_COORDINATE` m of the origin, speeds
-    within :data:`MAX_SPEED` m/s and :data:`MAX_ANGULAR_SPEED` rad/s: an arm is not planned
-    among obstacles light years away, and coal's bounding volumes break down there. Used by the
+    within :data:`MAX_SPEED` m/s and :data:`MAX_ANGULAR_SPEED` rad/s, sizes within
+    [:data:`MIN_SIZE`, :data:`MAX_SIZE`] m: an arm is not planned among obstacles light years
+    away or smaller than a micron, and coal's bounding volumes break down there. Used by the
     scene loader and by :func:`apf3d.planner.plan` for scenes built in Python.
     """
     def vectors(name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
@@ -548,6 +552,12 @@ def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
             if value > limit:
                 return key, f"{what} {value:.6g} {unit} is beyond the scene's bounds " \
                     f"({limit:.0e} {unit})"
+    for name in (k for k in _SIZE_KEYS.get(obs.type, ()) if k != "file"):
+        size = np.asarray(getattr(obs, name), dtype=float)
+        for i, value in enumerate(size.ravel().tolist()):
+            if not MIN_SIZE <= value <= MAX_SIZE:
+                key = f"{name}[{i}]" if size.ndim else name
+                return key, f"must lie within [{MIN_SIZE:.0e}, {MAX_SIZE:.0e}] m, got {value!r}"
     return None
 
 
