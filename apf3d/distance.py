@@ -329,14 +329,9 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
             ey = max(abs(obs[o, 1] * dx + obs[o, 4] * dy + obs[o, 7] * dz) - obs[o, 13], 0.0)
             ez = max(abs(obs[o, 2] * dx + obs[o, 5] * dy + obs[o, 8] * dz) - obs[o, 14], 0.0)
             bound = np.sqrt(ex * ex + ey * ey + ez * ez) - rob[s, 3] - obs[o, 15]
-            if bound <= env_limit:  # refine: the link's capsule against the obstacle's sphere
-                wx, wy, wz = obs[o, 9] - ax, obs[o, 10] - ay, obs[o, 11] - az
-                t = 0.0
-                if uu > 1e-18:
-                    t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0)
-                wx, wy, wz = wx - t * ux, wy - t * uy, wz - t * uz
-                capsule = np.sqrt(wx * wx + wy * wy + wz * wz) - 1e-9  # rounding margin
-                bound = max(bound, capsule - rob[s, 10] - obs[o, 16])
+            if bound <= env_limit:  # refine with the link's capsule
+                capsule = _capsule_bound(ax, ay, az, ux, uy, uz, uu, rob[s, 10], obs[o])
+                bound = max(bound, capsule)
             if bound <= env_limit:
                 idx[0, k], idx[1, k], idx[2, k] = s, o, s * n_o + o
                 is_used[s] = True
@@ -369,6 +364,29 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
             world_trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
                                  + h[r, 2] * rob[s, 22] + h[r, 3])
     return idx[:, :k].copy(), n_env, lower, used, world_rot, world_trans
+
+
+@njit(cache=True)
+def _capsule_bound(ax, ay, az, ux, uy, uz, uu, radius, b):  # pragma: no cover - compiled
+    """A lower bound (m) of the distance between the capsule ``a + t u`` (t in [0, 1]) of
+    ``radius`` and the obstacle ``b`` (a row of ``DistanceModel._obs``): the larger of the
+    segment against the obstacle's bounding sphere and the segment's gaps to the obstacle's box
+    along the box axes (every point of the segment is at least that far from the box)."""
+    wx, wy, wz = b[9] - ax, b[10] - ay, b[11] - az
+    t = 0.0
+    if uu > 1e-18:
+        t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0)
+    wx, wy, wz = wx - t * ux, wy - t * uy, wz - t * uz
+    sphere = np.sqrt(wx * wx + wy * wy + wz * wz) - b[16]
+    gaps = 0.0
+    for i in range(3):  # box axis i: column i of the rotation
+        ri = b[i] * (ax - b[9]) + b[3 + i] * (ay - b[10]) + b[6 + i] * (az - b[11])
+        di = b[i] * ux + b[3 + i] * uy + b[6 + i] * uz
+        lo, hi = min(ri, ri + di), max(ri, ri + di)
+        gap = max(lo - b[12 + i], -b[12 + i] - hi, 0.0)
+        gaps += gap * gap
+    box = np.sqrt(gaps) - b[15]
+    return max(sphere, box) - radius - 1e-9  # minus a rounding margin
 
 
 @njit(cache=True)

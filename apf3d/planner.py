@@ -26,6 +26,7 @@ collision-free.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -42,7 +43,7 @@ from apf3d.escape import ESCAPE_STRATEGIES, EscapeContext, MinimumDetector, make
 from apf3d.exceptions import InvalidParameter
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
 from apf3d.robot import ControlPoint, Robot
-from apf3d.scene import Goal, Scene, out_of_bounds
+from apf3d.scene import Goal, Obstacle, Scene, out_of_bounds
 
 logger = logging.getLogger(__name__)
 
@@ -447,6 +448,22 @@ def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover 
     for k in range(q.shape[0]):
         out[k] = min(max(q[k] + gain * moment[k] * ratio, lower[k]), upper[k])
     return out
+
+
+@functools.cache
+def warm_up() -> None:
+    """Load the step's compiled kernels (numba; compiled once and cached on disk) now.
+
+    The first plan in a process otherwise pays for it (about half a second here);
+    :func:`apf3d.bench.run_task` calls this before timing a problem. Cheap after the first call.
+    """
+    robot = Robot.from_example("planar3")
+    ball = Obstacle(name="ball", type="sphere", position=np.array([1.0, 0.2, 0.0]), radius=0.1)
+    field = PotentialField(robot, [ball], Goal(q=np.full(robot.nq, 0.1)), PlannerOptions())
+    q = np.zeros(robot.nq)
+    state, _ = field.evaluate(q)
+    field.step(q, state)
+    fields.repulsive(np.array([0.05]), 1.0, 0.1)
 
 
 def _bisection_order(n: int) -> list[int]:

@@ -36,7 +36,8 @@ class CollisionChecker:
     The robot's own collision model (a pinocchio ``GeometryModel``, its self pairs among its
     collision pairs) is checked against the obstacles in a separate coal dynamic AABB tree, so
     that setting up n obstacles costs O(n log n) (a pinocchio ``GeometryModel`` costs O(n^2) per
-    added object), and one check is two C++ calls whatever the number of obstacles.
+    added object); one check is two C++ broad-phase queries (robot-world, then the robot's self
+    pairs in its own AABB tree) whatever the number of obstacles.
 
     Args:
         robot: the robot (its ``collision_model`` is used as is).
@@ -99,14 +100,15 @@ class CollisionChecker:
         self._robot.getManager().collide(self._world, callback)
         return bool(callback.data.result.isCollision())
 
-    def _hits_self(self, q: np.ndarray) -> bool:
-        return bool(self.geom_model.collisionPairs) and bool(pin.computeCollisions(
-            self.robot.model, self.data, self.geom_model, self.geom_data, q, True))
+    def _hits_self(self) -> bool:
+        """Self pairs, through the robot's broad-phase manager (placed by :meth:`_place`)."""
+        return bool(self.geom_model.collisionPairs) and bool(
+            pin.computeCollisions(self._robot, True))
 
     def collides(self, q: np.ndarray) -> bool:
         """True when the robot touches an obstacle or itself at ``q``."""
         self._place(q)
-        return self._hits_world() or self._hits_self(q)
+        return self._hits_world() or self._hits_self()
 
     def first_collision(self, q: np.ndarray) -> tuple[str, str, bool] | None:
         """(link, other, is_self) of the first colliding pair at ``q``, or None: links in
@@ -123,7 +125,10 @@ class CollisionChecker:
                     result = coal.CollisionResult()
                     if coal.collide(link, obj, self._request, result):
                         return self.robot.link_names[g], obs.name, False
-        if self._hits_self(q):
+        if self._hits_self():
+            # the self pairs in order, to name the first colliding one (only after a hit)
+            pin.computeCollisions(self.robot.model, self.data, self.geom_model, self.geom_data,
+                                  q, True)
             for k, res in enumerate(self.geom_data.collisionResults):
                 if res.isCollision():
                     cp = self.geom_model.collisionPairs[k]
