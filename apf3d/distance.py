@@ -25,6 +25,7 @@ Jacobians (``data.J``): column ``k`` of ``J_p`` is ``v_k + w_k x p`` for the joi
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import coal
@@ -132,17 +133,10 @@ class DistanceModel:
         self._robot_names = [name for _, _, _, name in items]
         self._rob_joint = np.array([j for _, j, _, _ in items], dtype=np.int64)
         self._rob_tf = [coal.Transform3s() for _ in items]
-        rows = []
-        for shape, _, placement, _ in items:
-            a, b, r = _bounding_capsule(shape)
-            rows.append(np.concatenate([
-                placement.act(_aabb_center(shape)), [_bounding_radius(shape)],
-                placement.act(a), placement.act(b), [r],
-                placement.rotation.ravel(), placement.translation]))
         #: per robot shape, in its joint frame: bounding sphere centre (0:3) and radius (3),
         #: bounding capsule ends (4:7, 7:10) and radius (10), placement rotation (11:20, row
         #: major) and translation (20:23); see :func:`_broad_phase`.
-        self._rob = np.array(rows).reshape(-1, 23)
+        self._rob = _robot_rows(robot, mode, [(s, p) for s, _, p, _ in items])
 
     def _set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
         """Coal shapes and transforms of the obstacles, and their box-plus-radius bounds."""
@@ -269,6 +263,31 @@ class DistanceModel:
         a, b = self._self[pair - self._n_env]
         return self._robot_names[a], self._robot_names[b]
 
+
+def _robot_rows(robot: Robot, mode: str, items: list[tuple[coal.CollisionGeometry, pin.SE3]]
+                ) -> np.ndarray:
+    """The rows of ``DistanceModel._rob`` for (shape, placement) ``items``; the convex hulls'
+    bounding capsules (an SVD each) are computed once per robot."""
+    if mode == "nearest":
+        cached = _ROBOT_ROWS.get(id(robot))
+        if cached is not None:
+            return cached
+    rows = []
+    for shape, placement in items:
+        a, b, r = _bounding_capsule(shape)
+        rows.append(np.concatenate([
+            placement.act(_aabb_center(shape)), [_bounding_radius(shape)],
+            placement.act(a), placement.act(b), [r],
+            placement.rotation.ravel(), placement.translation]))
+    out = np.array(rows).reshape(-1, 23)
+    if mode == "nearest":
+        _ROBOT_ROWS[id(robot)] = out
+        weakref.finalize(robot, _ROBOT_ROWS.pop, id(robot), None)
+    return out
+
+
+#: ``_robot_rows`` of the robots alive, by ``id``.
+_ROBOT_ROWS: dict[int, np.ndarray] = {}
 
 _EMPTY = np.zeros(0, dtype=np.int64)
 _EMPTY_F = np.zeros(0)
