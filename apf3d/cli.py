@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -116,6 +117,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Apf3dError as exc:
         sys.stderr.write(f"apf3d: error: {_one_line(exc)}\n")
         return EXIT_INVALID
+    except BrokenPipeError:
+        # the reader of our output went away (`apf3d plan ... | head`): not an input error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as exc:
         sys.stderr.write(f"apf3d: error: {exc.filename or ''}: {exc.strerror or exc}\n")
         return EXIT_INVALID

@@ -454,8 +454,9 @@ def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover 
 def warm_up() -> None:
     """Load the step's compiled kernels (numba; compiled once and cached on disk) now.
 
-    The first plan in a process otherwise pays for it (about half a second here);
-    :func:`apf3d.bench.run_task` calls this before timing a problem. Cheap after the first call.
+    :func:`plan` calls it before starting its clock (the first plan in a process would
+    otherwise count about half a second of loading as planning time), and so does
+    :func:`apf3d.bench.run_task` for the other planners. Free after the first call.
     """
     robot = Robot.from_example("planar3")
     ball = Obstacle(name="ball", type="sphere", position=np.array([1.0, 0.2, 0.0]), radius=0.1)
@@ -533,6 +534,7 @@ def plan(
     scene = _checked_scene(scene)
     start = scene.start
     check_endpoints(scene)
+    warm_up()  # once per process, before the clock: loading the compiled kernels is not planning
     t0 = time.perf_counter()
     field = PotentialField(robot, scene.obstacles, scene.goal, opts)
     descent = _make_descent(field, scene, start, opts)
