@@ -6,6 +6,10 @@
   :func:`apf3d.validate.validate_path` checks on a segment (no joint moves more than
   ``resolution`` between two checks, the same interpolation formula), so an RRTConnect path
   passes the independent validation by construction.
+  The search itself is lazy: RRTConnect checks its motions at ``search_resolution`` (0.05 rad),
+  most of which never reach the solution; the solution's edges are then checked at
+  ``resolution``, and an edge that fails there is planned again at ``resolution`` (its own
+  RRTConnect between its two ends) and spliced in.
 * :func:`shortcut` shortens any joint path (an RRT path or an APF path of hundreds of small
   steps): random shortcuts between two rows, then waypoint reduction. Segments are checked
   midpoints first with an early exit.
@@ -36,6 +40,9 @@ from apf3d.robot import Robot
 from apf3d.scene import Obstacle, Scene
 from apf3d.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
 
+#: Motion-check resolution (rad) of the RRTConnect search; the solution is re-checked (and
+#: repaired) at the caller's resolution.
+SEARCH_RESOLUTION = 0.05
 #: Influence distance (m) of the distance model that fills ``PlanResult.clearance``: exact
 #: clearances below it, a (finite) lower bound above it.
 CLEARANCE_INFLUENCE = 0.5
@@ -314,6 +321,7 @@ def plan_rrtconnect(
     resolution: float = RESOLUTION,
     simplify: bool = True,
     max_iterations: int | None = None,
+    search_resolution: float = SEARCH_RESOLUTION,
 ) -> PlanResult:
     """Plan from ``scene.start`` to the joint goal ``scene.goal.q`` with OMPL's RRTConnect.
 
@@ -327,6 +335,8 @@ def plan_rrtconnect(
             valid); its time is part of ``planning_time_s``.
         max_iterations: also stop after this many RRTConnect iterations (a budget that does not
             depend on the machine's speed); None: the time limit only.
+        search_resolution: motion-check resolution (rad) of the search (see the module
+            docstring); at or below ``resolution`` the search checks at ``resolution`` directly.
 
     Returns:
         A :class:`~apf3d.result.PlanResult`: status REACHED when RRTConnect found an exact
@@ -348,14 +358,16 @@ def plan_rrtconnect(
         raise InvalidParameter("plan_rrtconnect plans among static obstacles only; "
                                f"{', '.join(o.name for o in scene.obstacles if o.is_moving)} move")
     _check_options(time_limit, seed, resolution, max_iterations)
+    _check_options(time_limit, seed, search_resolution, max_iterations)
     robot = scene.robot
     start = robot.check_configuration(scene.start, "start")
     goal = robot.check_configuration(scene.goal.q, "goal.q")
     check_endpoints(scene)
     checker = CollisionChecker(robot, scene.obstacles)
 
-    solved, raw, iterations, solve_time = _solve(robot, checker, start, goal, time_limit,
-                                                 seed, resolution, max_iterations)
+    solved, raw, iterations, solve_time = _solve_lazy(robot, checker, start, goal, time_limit,
+                                                      seed, resolution, search_resolution,
+                                                      max_iterations)
     path = raw
     simplify_time = 0.0
     if solved:
@@ -403,6 +415,36 @@ def _check_options(time_limit: float, seed: int, resolution: float,
                                        or max_iterations <= 0):
         raise InvalidParameter(f"max_iterations must be a positive integer or None, "
                                f"got {max_iterations!r}")
+
+
+def _solve_lazy(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
+                time_limit: float, seed: int, resolution: float, search_resolution: float,
+                max_iterations: int | None) -> tuple[bool, np.ndarray, int, float]:
+    """RRTConnect at ``search_resolution``, then every edge of its solution checked at
+    ``resolution``; a failing edge is re-planned at ``resolution`` and spliced in. Returns
+    (solved?, path rows, iterations, time in s); unsolved: the rows checked so far."""
+    if search_resolution <= resolution:
+        return _solve(robot, checker, start, goal, time_limit, seed, resolution, max_iterations)
+    t0 = time.perf_counter()
+    solved, rows, iterations, _ = _solve(robot, checker, start, goal, time_limit, seed,
+                                         search_resolution, max_iterations)
+    if not solved:
+        return False, rows, iterations, time.perf_counter() - t0
+    out = [rows[0]]
+    for k, (qa, qb) in enumerate(zip(rows[:-1], rows[1:], strict=True)):
+        if not segment_is_free(checker, qa, qb, resolution, end_first=False):
+            left = time_limit - (time.perf_counter() - t0)
+            budget = None if max_iterations is None else max_iterations - iterations
+            if left <= 0 or (budget is not None and budget <= 0):
+                return False, np.array(out), iterations, time.perf_counter() - t0
+            ok, sub, count, _ = _solve(robot, checker, qa, qb, left, seed + 1 + k, resolution,
+                                       budget)
+            iterations += count
+            if not ok:
+                return False, np.array(out), iterations, time.perf_counter() - t0
+            out.extend(sub[1:-1])
+        out.append(qb)
+    return True, np.array(out), iterations, time.perf_counter() - t0
 
 
 def _solve(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
