@@ -171,32 +171,34 @@ def repulsion_moment(
     jacobian: np.ndarray, support: np.ndarray, distance: np.ndarray, normal: np.ndarray,
     point: np.ndarray, joint: np.ndarray, other: np.ndarray, other_joint: np.ndarray,
     is_self: np.ndarray, gains: tuple[float, float], influences: tuple[float, float],
-    out: np.ndarray,
-) -> float:
-    """Add the repulsion's ``sum_i J_i^T F_i`` to ``out``; return its potential.
+    out: np.ndarray, scale: float = 1.0,
+) -> tuple[float, float]:
+    """Add the repulsion's ``sum_i J_i^T F_i`` to ``out``; return its potential, and the
+    potential it would have with ``scale = 1``.
 
     Pair ``i`` pushes its robot point along ``normal[i]`` with magnitude ``-dU/dD``
     (:func:`repulsive`); a robot-robot pair also pushes its other point the opposite way.
-    ``gains`` and ``influences`` are (robot-obstacle, robot-robot) K_rep and Q* (m).
+    ``gains`` and ``influences`` are (robot-obstacle, robot-robot) K_rep and Q* (m); every
+    gain is multiplied by ``scale``.
     """
     return _repulsion_moment(jacobian, support, distance, normal, point, joint, other,
                              other_joint, is_self, gains[0], gains[1], influences[0],
-                             influences[1], out)
+                             influences[1], scale, out)
 
 
 @njit(cache=True)
 def _repulsion_moment(jacobian, support, distance, normal, point, joint, other, other_joint,
-                      is_self, env_gain, self_gain, env_influence, self_influence,
+                      is_self, env_gain, self_gain, env_influence, self_influence, scale,
                       out):  # pragma: no cover - compiled
     n = distance.shape[0]
     force = np.empty((n, 3))
-    potential = 0.0
+    potential = unscaled = 0.0
     for i in range(n):
-        if is_self[i]:
-            mag, u = _barrier(distance[i], self_gain, self_influence)
-        else:
-            mag, u = _barrier(distance[i], env_gain, env_influence)
+        gain, influence = (self_gain, self_influence) if is_self[i] else \
+            (env_gain, env_influence)
+        mag, u = _barrier(distance[i], gain * scale, influence)
         potential += u
+        unscaled += _barrier(distance[i], gain, influence)[1]
         for r in range(3):
             force[i, r] = mag * normal[i, r]
     _add_moment(jacobian, support, point, force, joint, 1.0, out)
@@ -204,4 +206,4 @@ def _repulsion_moment(jacobian, support, distance, normal, point, joint, other, 
     if selfs.size:
         _add_moment(jacobian, support, other[selfs], force[selfs], other_joint[selfs], -1.0,
                     out)
-    return potential
+    return potential, unscaled

@@ -215,6 +215,8 @@ class FieldState(NamedTuple):
         clearance: minimum robot-obstacle distance (m).
         goal_distance: distance to the goal (m or rad).
         contacts: the nearest points that were computed.
+        repulsion: the repulsion's potential without the near-goal scaling (the same for every
+            field with these obstacles and options, whatever its goal).
     """
 
     moment: np.ndarray
@@ -222,6 +224,7 @@ class FieldState(NamedTuple):
     clearance: float
     goal_distance: float
     contacts: Contacts
+    repulsion: float = 0.0
 
 
 class PotentialField:
@@ -371,14 +374,22 @@ class PotentialField:
         goal_distance = self.goal_distance(q, points)
         jac = dm.data.J
         moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
-        u_rep = 0.0
+        u_rep = u_rep1 = 0.0
         if contacts.pair.size:
-            scale = self._goal_scale(q, goal_distance)
-            u_rep = fields.repulsion_moment(
+            u_rep, u_rep1 = fields.repulsion_moment(
                 jac, dm.support, contacts.distance, contacts.normal, contacts.point,
                 contacts.joint, contacts.other, contacts.other_joint, contacts.is_self,
-                (opts.repulsive_gain * scale, opts.self_repulsive_gain * scale),
-                (opts.influence_distance, opts.self_influence_distance), moment)
+                (opts.repulsive_gain, opts.self_repulsive_gain),
+                (opts.influence_distance, opts.self_influence_distance), moment,
+                self._goal_scale(q, goal_distance))
+        f_lim, u_lim = self._joint_space(q)
+        return FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
+                          goal_distance, contacts, u_rep1)
+
+    def _joint_space(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        """Force and potential of the joint-space terms: limits, virtual obstacles and the
+        joint-space attraction to a joint goal."""
+        opts = self.options
         f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
                                           opts.joint_limit_gain)
         if self.virtual_obstacles:
@@ -388,8 +399,18 @@ class PotentialField:
             err = q - self.goal.q
             f_lim -= opts.joint_attractive_gain * err
             u_lim += 0.5 * opts.joint_attractive_gain * float(err @ err)
-        return FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
-                          goal_distance, contacts)
+        return f_lim, u_lim
+
+    def potential_at(self, q: np.ndarray, repulsion: float) -> tuple[float, float]:
+        """(potential, goal distance) at ``q`` given the repulsion's potential there at full
+        gain (``FieldState.repulsion`` of any field with the same obstacles and options): no
+        distance query, only kinematics."""
+        self.distance.update(q)
+        points = self._points()
+        _, u_att = self._attraction(points)
+        goal_distance = self.goal_distance(q, points)
+        scale = self._goal_scale(q, goal_distance) if repulsion else 0.0
+        return u_att + scale * repulsion + self._joint_space(q)[1], goal_distance
 
     def _goal_scale(self, q: np.ndarray, goal_distance: float) -> float:
         """Repulsion factor that vanishes at the goal (1 far from it)."""
@@ -491,10 +512,13 @@ class _Trace:
     potential: list[float]
     goal_distance: list[float]
     segments: list[tuple[str, int, int]]
+    #: ``FieldState.repulsion`` of each row (NaN where the field was not evaluated)
+    repulsion: list[float] = dataclasses.field(default_factory=list)
 
     def truncate(self, row: int) -> None:
         """Keep rows 0..row."""
-        for items in (self.path, self.clearance, self.potential, self.goal_distance):
+        for items in (self.path, self.clearance, self.potential, self.goal_distance,
+                      self.repulsion):
             del items[row + 1:]
 
     def add(self, q: np.ndarray, state: FieldState) -> None:
@@ -502,6 +526,16 @@ class _Trace:
         self.clearance.append(state.clearance)
         self.potential.append(state.potential)
         self.goal_distance.append(state.goal_distance)
+        self.repulsion.append(state.repulsion)
+
+    def add_unevaluated(self, q: np.ndarray, goal_distance: float = float("nan")) -> None:
+        """A row whose records :func:`_fill_records` fills in later."""
+        nan = float("nan")
+        self.path.append(q)
+        self.clearance.append(nan)
+        self.potential.append(nan)
+        self.goal_distance.append(goal_distance)
+        self.repulsion.append(nan)
 
 
 def plan(
@@ -855,10 +889,7 @@ class _Bidirectional:
         first = len(trace.path) - 1
         qa, qb = fwd.q, self.bwd.q
         for qk in _segment_rows(fwd.field, qa, qb, len(clear))[:-1]:
-            trace.path.append(qk)
-            trace.clearance.append(float("nan"))
-            trace.potential.append(float("nan"))
-            trace.goal_distance.append(float("nan"))
+            trace.add_unevaluated(qk)
         trace.segments.append(("connect", first, len(trace.path)))
         self._append_reverse(trace)
         _fill_records(fwd.field, trace, first + 1)
@@ -868,10 +899,11 @@ class _Bidirectional:
         back = self.bwd.trace
         first = len(trace.path)
         for i in range(len(back.path) - 1, -1, -1):
-            trace.path.append(back.path[i])
-            trace.clearance.append(back.clearance[i])
-            trace.potential.append(float("nan"))
-            trace.goal_distance.append(float("nan"))
+            # the clearance and the repulsion do not depend on the goal: kept; the potential
+            # and the goal distance are the forward field's (_fill_records)
+            trace.add_unevaluated(back.path[i])
+            trace.clearance[-1] = back.clearance[i]
+            trace.repulsion[-1] = back.repulsion[i]
         trace.segments.append(("apf-reverse", first, len(trace.path) - 1))
 
     def _adopt_reverse(self) -> None:
@@ -913,10 +945,7 @@ def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Tra
     rows = _segment_rows(field, q, goal, len(clear))
     for k, qk in enumerate(rows):
         qk = goal.copy() if k == len(rows) - 1 else qk
-        trace.path.append(qk)
-        trace.clearance.append(float("nan"))
-        trace.potential.append(float("nan"))
-        trace.goal_distance.append(float(np.max(np.abs(goal - qk))))
+        trace.add_unevaluated(qk, float(np.max(np.abs(goal - qk))))
     trace.segments.append(("connect", first, len(trace.path) - 1))
     _fill_records(field, trace, first + 1, dt)
     return True
@@ -939,12 +968,19 @@ def _connect_margin(field: PotentialField, clear_a: float, clear_b: float) -> fl
 
 def _fill_records(field: PotentialField, trace: _Trace, first: int, dt: float = 0.0) -> None:
     """Potential, goal distance (of ``field``) and missing (NaN) clearances of the rows from
-    ``first`` on, each evaluated at its time ``row * dt``."""
+    ``first`` on, each evaluated at its time ``row * dt``. Rows that know their clearance and
+    repulsion (the reverse descent's) need no distance query (:meth:`PotentialField.potential_at`;
+    the same potential as :meth:`~PotentialField.evaluate` up to rounding)."""
     for i in range(first, len(trace.path)):
         field.set_time(i * dt)
+        if np.isfinite(trace.clearance[i]) and np.isfinite(trace.repulsion[i]):
+            trace.potential[i], trace.goal_distance[i] = field.potential_at(
+                trace.path[i], trace.repulsion[i])
+            continue
         state, _ = field.evaluate(trace.path[i])
         trace.potential[i] = state.potential
         trace.goal_distance[i] = state.goal_distance
+        trace.repulsion[i] = state.repulsion
         if not np.isfinite(trace.clearance[i]):
             trace.clearance[i] = state.clearance
 

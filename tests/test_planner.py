@@ -132,3 +132,21 @@ def test_bad_start_raises(panda):
     bad = dataclasses.replace(scene, start=np.full(7, 10.0))
     with pytest.raises(apf3d.InvalidParameter, match="outside its limits"):
         plan(bad)
+
+
+@pytest.mark.parametrize("name", ["panda_table", "ur5_pole"])
+def test_records_of_a_joined_path_are_the_forward_field(name):
+    """Rows of the reverse descent get the forward field's potential and goal distance without
+    a distance query; they equal a full evaluation of every row (to rounding)."""
+    from apf3d.planner import PotentialField
+
+    scene = load_scene(SCENES / f"{name}.toml")
+    result = plan(scene)
+    assert "apf-reverse" in [s[0] for s in result.segments]
+    opts = PlannerOptions.from_mapping(scene.planner)
+    field = PotentialField(scene.robot, scene.obstacles, scene.goal, opts)
+    states = [field.evaluate(q)[0] for q in result.path]
+    np.testing.assert_allclose(result.potential, [s.potential for s in states], rtol=1e-12,
+                               atol=1e-15)
+    np.testing.assert_array_equal(result.goal_distance, [s.goal_distance for s in states])
+    np.testing.assert_array_equal(result.clearance, [s.clearance for s in states])

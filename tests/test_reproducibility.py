@@ -103,15 +103,38 @@ print(json.dumps({p: path_digest(apf3d.plan(apf3d.load_scene(p)).path) for p in 
 """
 
 
-def test_a_fresh_process_with_another_hash_seed(problems: list[Path],
-                                               reference: dict[str, apf3d.PlanResult]) -> None:
-    """String hashing (set and dict order of names) must not leak into the path."""
-    seed = "4242" if os.environ.get("PYTHONHASHSEED") != "4242" else "17"
-    env = {**os.environ, "PYTHONHASHSEED": seed}
-    proc = subprocess.run([sys.executable, "-c", _DIGESTS, *map(str, problems)], env=env,
-                          capture_output=True, text=True, timeout=300, check=True)
-    digests = json.loads(proc.stdout.splitlines()[-1])
-    assert digests == {str(p): stress.path_digest(reference[p.stem].path) for p in problems}
+def _fresh_digests(problems: list[Path], hash_seed: str, before: str = "") -> dict[str, str]:
+    """Path digests of ``problems`` planned in a new process (after running ``before``)."""
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+    proc = subprocess.run([sys.executable, "-c", before + _DIGESTS, *map(str, problems)],
+                          env=env, capture_output=True, text=True, timeout=300, check=True)
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+def test_a_fresh_process_with_another_hash_seed(problems: list[Path]) -> None:
+    """String hashing (set and dict order of names) must not leak into the path: two fresh
+    processes with different hash seeds plan the same paths (fresh processes on both sides:
+    what a process computed before can change a path, see the xfail test below)."""
+    assert _fresh_digests(problems, "4242") == _fresh_digests(problems, "17")
+
+
+_BOX_QUERY = """
+import coal, numpy as np
+coal.distance(coal.Box(0.02, 0.02, 0.05), coal.Transform3s(np.eye(3), np.zeros(3)),
+              coal.Box(0.1, 0.1, 0.5), coal.Transform3s(np.eye(3), np.array([0.1, 0.0, 0.0])),
+              coal.DistanceRequest(), coal.DistanceResult())
+"""
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Known bug, root cause not found: one coal box-box distance query earlier in a process "
+    "(here two fresh coal.Box objects, nothing of apf3d's) changes the path apf3d.plan then "
+    "finds for scenes/panda_table.toml and ur5_pole.toml (panda_gap planned first does the "
+    "same; present at c8f6974 too, before the numba kernels). A repeated identical query gives "
+    "identical results, so the state is in coal (static GJK/EPA or support-function state?). "
+    "The paths are valid either way; only bit-identity across process histories breaks."))
+def test_what_a_process_computed_before_does_not_change_a_path(problems: list[Path]) -> None:
+    assert _fresh_digests(problems, "17", _BOX_QUERY) == _fresh_digests(problems, "17")
 
 
 def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
