@@ -128,11 +128,12 @@ coal.distance(coal.Box(0.02, 0.02, 0.05), coal.Transform3s(np.eye(3), np.zeros(3
 
 @pytest.mark.xfail(strict=True, reason=(
     "Known bug, root cause not found: one coal box-box distance query earlier in a process "
-    "(here two fresh coal.Box objects, nothing of apf3d's) changes the path apf3d.plan then "
-    "finds for scenes/panda_table.toml and ur5_pole.toml (panda_gap planned first does the "
-    "same; present at c8f6974 too, before the numba kernels). A repeated identical query gives "
-    "identical results, so the state is in coal (static GJK/EPA or support-function state?). "
-    "The paths are valid either way; only bit-identity across process histories breaks."))
+    "(two fresh coal.Box objects, nothing of apf3d's) changes the path apf3d.plan then finds for "
+    "scenes/panda_table.toml and ur5_pole.toml by ~1e-13 rad from the reverse descent on "
+    "(planning panda_gap first does the same; present at c8f6974 too, before the numba "
+    "kernels). The contacts along the forward path are bit-identical either way, and box-box "
+    "queries show no history effect among themselves. Paths stay valid; only bit-identity "
+    "across process histories breaks."))
 def test_what_a_process_computed_before_does_not_change_a_path(problems: list[Path]) -> None:
     assert _fresh_digests(problems, "17", _BOX_QUERY) == _fresh_digests(problems, "17")
 
