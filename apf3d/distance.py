@@ -200,10 +200,6 @@ class DistanceModel:
         """World rotations (nj, 3, 3) and translations (nj, 3) of the joints after update()."""
         return self.homogeneous[:, :3, :3], self.homogeneous[:, :3, 3]
 
-    def robot_sphere_centers(self) -> np.ndarray:
-        """World centres of the robot shapes' bounding spheres after update()."""
-        return world_points(self.homogeneous, self._rob_joint, self._rob[:, 0:3].copy())
-
     def contacts(self, within: float | None = None) -> Contacts:
         """Nearest points of every pair whose bounds come within the influence distance.
 
