@@ -38,6 +38,29 @@ from apf3d.scene import Obstacle
 
 CONTROL_POINT_MODES = ("nearest", "paper")
 
+
+def _settle_coal() -> None:
+    """One distance and one collision query between every pair of coal primitives, at import.
+
+    Measured (coal 3.0.3): the first box-box distance query in a process changes the results of
+    later box-box queries by up to ~2e-11 m (a one-time switch: after it, every process agrees
+    whatever it computes). Before this, a process that had planned one scene could find another
+    path (~1e-13 rad apart) for the next one than a fresh process did. Making the switch here,
+    before apf3d computes anything, gives every process the same state.
+    """
+    shapes = [coal.Sphere(0.05), coal.Box(0.1, 0.1, 0.1), coal.Capsule(0.05, 0.1),
+              coal.Cylinder(0.05, 0.1)]
+    near = coal.Transform3s(np.eye(3), np.array([0.3, 0.01, 0.02]))
+    for a in shapes:
+        for b in shapes:
+            coal.distance(a, coal.Transform3s(), b, near, coal.DistanceRequest(),
+                          coal.DistanceResult())
+            coal.collide(a, coal.Transform3s(), b, near, coal.CollisionRequest(),
+                         coal.CollisionResult())
+
+
+_settle_coal()
+
 class Contacts(NamedTuple):
     """Nearest points of the pairs inside the influence distance at one configuration.
 

@@ -113,9 +113,16 @@ def _fresh_digests(problems: list[Path], hash_seed: str, before: str = "") -> di
 
 def test_a_fresh_process_with_another_hash_seed(problems: list[Path]) -> None:
     """String hashing (set and dict order of names) must not leak into the path: two fresh
-    processes with different hash seeds plan the same paths (fresh processes on both sides:
-    what a process computed before can change a path, see the xfail test below)."""
+    processes with different hash seeds plan the same paths."""
     assert _fresh_digests(problems, "4242") == _fresh_digests(problems, "17")
+
+
+def test_this_process_and_a_fresh_one_agree(problems: list[Path],
+                                            reference: dict[str, apf3d.PlanResult]) -> None:
+    """The reference was planned in this test process, after whatever the tests before it
+    computed; a fresh process plans the same paths."""
+    assert _fresh_digests(problems, "17") == {str(p): stress.path_digest(reference[p.stem].path)
+                                              for p in problems}
 
 
 _BOX_QUERY = """
@@ -126,15 +133,10 @@ coal.distance(coal.Box(0.02, 0.02, 0.05), coal.Transform3s(np.eye(3), np.zeros(3
 """
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Known bug, root cause not found: one coal box-box distance query earlier in a process "
-    "(two fresh coal.Box objects, nothing of apf3d's) changes the path apf3d.plan then finds for "
-    "scenes/panda_table.toml and ur5_pole.toml by ~1e-13 rad from the reverse descent on "
-    "(planning panda_gap first does the same; present at c8f6974 too, before the numba "
-    "kernels). The contacts along the forward path are bit-identical either way, and box-box "
-    "queries show no history effect among themselves. Paths stay valid; only bit-identity "
-    "across process histories breaks."))
 def test_what_a_process_computed_before_does_not_change_a_path(problems: list[Path]) -> None:
+    """A coal box-box query before apf3d is imported (it switched coal's later box-box results,
+    which changed paths by ~1e-13 rad) leaves the paths as a fresh process plans them:
+    ``apf3d.distance`` makes that switch at import."""
     assert _fresh_digests(problems, "17", _BOX_QUERY) == _fresh_digests(problems, "17")
 
 
