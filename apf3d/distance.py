@@ -73,8 +73,8 @@ class Contacts(NamedTuple):
         joint: parent joint of ``point``, shape (P,).
         other_joint: parent joint of ``other`` (0 for obstacles), shape (P,).
         pair: index of the pair in the distance model, shape (P,): robot shape ``s`` and
-            obstacle ``o`` are pair ``s * n_obstacles + o``; self pairs follow
-            (:attr:`DistanceModel.self_pair_indices`).
+            obstacle ``o`` are pair ``s * n_obstacles + o``; robot-robot pair ``k`` (of
+            ``robot.self_pairs``) follows them as ``n_shapes * n_obstacles + k``.
         is_self: True for robot-robot pairs, shape (P,).
         lower_bound: a lower bound (m) of the distance of every robot-obstacle pair that was not
             computed (inf if none); the true clearance is ``min(distance, lower_bound)``.
@@ -134,7 +134,6 @@ class DistanceModel:
         self._n_env = len(self._rob_shapes) * self._n_obs
         self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
         self._self = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
-        self._self_pairs = self._n_env + np.arange(len(self_pairs))
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self.support = _support_mask(robot.model)
@@ -178,16 +177,6 @@ class DistanceModel:
         self._obs[:, 16] = np.sqrt((halves * halves).sum(axis=1)) + radii
         for k, obs in enumerate(obstacles):
             self.place_obstacle(k, obs.placement)
-
-    @property
-    def n_pairs(self) -> int:
-        """Number of pairs (robot-obstacle, then robot-robot)."""
-        return self._n_env + len(self._self_pairs)
-
-    @property
-    def self_pair_indices(self) -> np.ndarray:
-        """Indices of the robot-robot pairs among the pairs."""
-        return self._self_pairs
 
     @property
     def has_moving_obstacles(self) -> bool:
