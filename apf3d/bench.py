@@ -61,11 +61,9 @@ def _count_problems(path: Path) -> int:
 
 def run_task(task: Task) -> dict[str, Any]:
     """Run one problem; invalid input is reported as status ``INVALID``, never raised."""
-    from apf3d.planner import warm_up
     from apf3d.scene import load_problem_entry
     from apf3d.validate import validate_path
 
-    warm_up()  # once per process: the first problem's time should not include loading kernels
     try:
         scene = load_problem_entry(task.file, task.index)
         result = _run_planner(task.planner, scene, dict(task.options))

@@ -475,9 +475,9 @@ def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover 
 def warm_up() -> None:
     """Load the step's compiled kernels (numba; compiled once and cached on disk) now.
 
-    :func:`plan` calls it before starting its clock (the first plan in a process would
-    otherwise count about half a second of loading as planning time), and so does
-    :func:`apf3d.bench.run_task` for the other planners. Free after the first call.
+    :func:`plan` (and so the hybrid planner) calls it before starting its clock: the first plan
+    in a process would otherwise count about half a second of loading as planning time.
+    RRTConnect's timed search uses no kernel. Free after the first call.
     """
     robot = Robot.from_example("planar3")
     ball = Obstacle(name="ball", type="sphere", position=np.array([1.0, 0.2, 0.0]), radius=0.1)
