@@ -331,19 +331,30 @@ def plan_or_apf3d_error(scene: Scene, options: dict[str, Any] | None = None) -> 
 
 
 # ============================================================================ scene files
+def load_or_check_error(path: Path, mutations: list[tuple], by_key: bool = False
+                        ) -> Scene | None:
+    """The scene of ``path``, or None after checking its SceneError names the file and a
+    mutated key (``by_key``: the hypothesis event says which key)."""
+    try:
+        scene = load_scene(path)
+    except SceneError as exc:
+        event(f"SceneError at {re.split(r'[.[]', exc.key or '-')[0]}" if by_key
+              else "SceneError")
+        check_scene_error(exc, path, mutations)
+        return None
+    event("loaded, planned")
+    return scene
+
+
 @_settings(100)
 @given(case=mutated_scenes())
 def test_mutated_scene_files_raise_scene_errors(scene_dir: Path, case: tuple) -> None:
     data, mutations = case
     path = write_scene(scene_dir, data)
     with time_limit(PER_EXAMPLE_S):
-        try:
-            scene = load_scene(path)
-        except SceneError as exc:
-            event(f"SceneError at {re.split(r'[.[]', exc.key or '-')[0]}")
-            check_scene_error(exc, path, mutations)
+        scene = load_or_check_error(path, mutations, by_key=True)
+        if scene is None:
             return
-        event("loaded, planned")
         for obs in scene.obstacles:  # what loads is normalised
             assert abs(np.linalg.norm(obs.quaternion_xyzw) - 1.0) < 1e-9
         plan_or_apf3d_error(scene)
@@ -373,14 +384,9 @@ def test_numeric_extremes_load_or_fail_cleanly_and_plan(scene_dir: Path, case: t
     data, mutations = case
     path = write_scene(scene_dir, data)
     with time_limit(PER_EXAMPLE_S):
-        try:
-            scene = load_scene(path)
-        except SceneError as exc:
-            event("SceneError")
-            check_scene_error(exc, path, mutations)
-            return
-        event("loaded, planned")
-        plan_or_apf3d_error(scene)
+        scene = load_or_check_error(path, mutations)
+        if scene is not None:
+            plan_or_apf3d_error(scene)
 
 
 @_settings(60)
