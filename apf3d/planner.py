@@ -576,6 +576,10 @@ def plan(
     trace, iterations = descent.fwd.trace if isinstance(descent, _Bidirectional) else \
         descent.trace, descent.iterations
     planning_time = time.perf_counter() - t0
+    # The records of rows the search added unevaluated (a checked straight segment, the reverse
+    # descent) are diagnostics, filled in after the clock like RRTConnect's clearances.
+    _fill_records(descent.fwd.field if isinstance(descent, _Bidirectional) else descent.field,
+                  trace, opts.dt)
     path = np.array(trace.path)
     times = np.arange(len(path), dtype=float) * opts.dt
     if opts.validate:
@@ -892,7 +896,6 @@ class _Bidirectional:
             trace.add_unevaluated(qk)
         trace.segments.append(("connect", first, len(trace.path)))
         self._append_reverse(trace)
-        _fill_records(fwd.field, trace, first + 1)
         self.joined = True
 
     def _append_reverse(self, trace: _Trace) -> None:
@@ -912,7 +915,6 @@ class _Bidirectional:
         trace.truncate(-1)
         trace.segments.clear()
         self._append_reverse(trace)
-        _fill_records(self.fwd.field, trace, 0)
         self.joined = True
 
     @property
@@ -947,7 +949,6 @@ def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Tra
         qk = goal.copy() if k == len(rows) - 1 else qk
         trace.add_unevaluated(qk, float(np.max(np.abs(goal - qk))))
     trace.segments.append(("connect", first, len(trace.path) - 1))
-    _fill_records(field, trace, first + 1, dt)
     return True
 
 
@@ -966,12 +967,15 @@ def _connect_margin(field: PotentialField, clear_a: float, clear_b: float) -> fl
     return max(0.0, float(min(field.options.connect_clearance, 0.9 * min(clear_a, clear_b))))
 
 
-def _fill_records(field: PotentialField, trace: _Trace, first: int, dt: float = 0.0) -> None:
-    """Potential, goal distance (of ``field``) and missing (NaN) clearances of the rows from
-    ``first`` on, each evaluated at its time ``row * dt``. Rows that know their clearance and
-    repulsion (the reverse descent's) need no distance query (:meth:`PotentialField.potential_at`;
-    the same potential as :meth:`~PotentialField.evaluate` up to rounding)."""
-    for i in range(first, len(trace.path)):
+def _fill_records(field: PotentialField, trace: _Trace, dt: float = 0.0) -> None:
+    """Potential, goal distance (of ``field``) and missing (NaN) clearances of the rows added
+    unevaluated (NaN potential), each evaluated at its time ``row * dt``. Rows that know their
+    clearance and repulsion (the reverse descent's) need no distance query
+    (:meth:`PotentialField.potential_at`; the same potential as
+    :meth:`~PotentialField.evaluate` up to rounding)."""
+    for i in range(len(trace.path)):
+        if not np.isnan(trace.potential[i]):
+            continue
         field.set_time(i * dt)
         if np.isfinite(trace.clearance[i]) and np.isfinite(trace.repulsion[i]):
             trace.potential[i], trace.goal_distance[i] = field.potential_at(
