@@ -5,10 +5,12 @@ zero-radius sphere per control point) and the obstacles are plain coal shapes wi
 ``coal.Transform3s``; nothing goes into a pinocchio ``GeometryModel``, whose construction costs
 O(n^2) per added object and made scenes with thousands of obstacles take minutes to set up.
 
-One step is one pinocchio pass, one compiled broad phase and one coal call per pair that can
-matter:
+One step is one compiled kinematics pass, one compiled broad phase and one coal call per pair
+that can matter:
 
-1. :meth:`DistanceModel.update`: kinematics, joint Jacobians and the joint poses;
+1. :meth:`DistanceModel.update`: joint poses and joint Jacobians
+   (:class:`~apf3d.kinematics.Kinematics`: compiled for chains of 1-DoF joints, pinocchio for any
+   other model);
 2. the broad phase (:func:`_broad_phase`, compiled with numba): every robot shape's bounding
    sphere against every obstacle's oriented box grown by a radius; a pair that passes is refined
    with a capsule around the link against the obstacle's bounding sphere (the larger of two lower
@@ -18,9 +20,9 @@ matter:
 
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
 ``dD/dq = n^T J_p`` with ``n`` the unit vector from ``o`` to ``p`` and ``J_p`` the point Jacobian.
-:func:`point_rows` evaluates ``v^T J_p`` for many points at once from pinocchio's world-frame joint
-Jacobians (``data.J``): column ``k`` of ``J_p`` is ``v_k + w_k x p`` for the joints that support
-``j``, so ``v^T J_p = v^T Jv + (p x v)^T Jw`` on those columns.
+:func:`point_rows` evaluates ``v^T J_p`` for many points at once from the world-frame joint
+Jacobians (pinocchio's ``data.J``): column ``k`` of ``J_p`` is ``v_k + w_k x p`` for the joints
+that support ``j``, so ``v^T J_p = v^T Jv + (p x v)^T Jw`` on those columns.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from apf3d.kinematics import Kinematics
 from apf3d.robot import Robot
 from apf3d.scene import Obstacle
 
@@ -121,7 +124,6 @@ class DistanceModel:
             raise ValueError(f"unknown control point mode {mode!r}")
         self.robot = robot
         self.model = robot.model
-        self.data = robot.model.createData()
         self.influence_distance = float(influence_distance)
         self.self_influence_distance = float(self_influence_distance)
         self.obstacles = tuple(obstacles)
@@ -137,8 +139,12 @@ class DistanceModel:
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self.support = _support_mask(robot.model)
-        #: (nj, 4, 4) world poses of the joints at the last :meth:`update`.
-        self.homogeneous = np.tile(np.eye(4), (robot.model.njoints, 1, 1))
+        self.kinematics = Kinematics(robot.model)
+        #: (nj, 4, 4) world poses of the joints at the last :meth:`update` (updated in place).
+        self.homogeneous = self.kinematics.poses
+        #: (6, nv) pinocchio's world-frame joint Jacobian ``data.J`` at the last :meth:`update`
+        #: (updated in place).
+        self.jacobian = self.kinematics.jacobian
 
     # ------------------------------------------------------------------ construction
     def _set_robot(self, robot: Robot, mode: str) -> None:
@@ -200,17 +206,8 @@ class DistanceModel:
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
-        """Kinematics, joint Jacobians and joint poses at ``q`` (one pinocchio pass)."""
-        pin.computeJointJacobians(self.model, self.data, q)
-        self._read_poses()
-
-    def _read_poses(self) -> None:
-        # tolist() copies the poses in one call: cheaper than indexing data.oMi joint by joint
-        self.homogeneous = np.array([pose.homogeneous for pose in self.data.oMi.tolist()])
-
-    def joint_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """World rotations (nj, 3, 3) and translations (nj, 3) of the joints after update()."""
-        return self.homogeneous[:, :3, :3], self.homogeneous[:, :3, 3]
+        """Joint poses and joint Jacobians at ``q`` (:class:`~apf3d.kinematics.Kinematics`)."""
+        self.kinematics.update(q)
 
     def contacts(self, within: float | None = None) -> Contacts:
         """Nearest points of every pair whose bounds come within the influence distance.
@@ -478,28 +475,30 @@ def _finish(p1, p2, dist, idx, n_env, rob_joint, contact):  # pragma: no cover -
 
 # ---------------------------------------------------------------------- Jacobian rows
 def point_rows(
-    data: pin.Data, support: np.ndarray, points: np.ndarray, vectors: np.ndarray,
+    jacobian: np.ndarray, support: np.ndarray, points: np.ndarray, vectors: np.ndarray,
     joints: np.ndarray,
 ) -> np.ndarray:
     """``v_i^T J_i`` for points ``p_i`` attached to ``joints[i]``: shape (P, nv).
 
     Args:
-        data: pinocchio data after ``computeJointJacobians``.
+        jacobian: world-frame joint Jacobians (pinocchio's ``data.J`` after
+            ``computeJointJacobians``, or :attr:`DistanceModel.jacobian`), shape (6, nv).
         support: (njoints, nv) mask of the joints that move each joint.
         points: world points (m), shape (P, 3).
         vectors: world vectors, shape (P, 3).
         joints: parent joint of each point, shape (P,).
     """
-    jac = np.asarray(data.J)
+    jac = np.asarray(jacobian)
     rows = vectors @ jac[:3] + np.cross(points, vectors) @ jac[3:]
     return rows * support[joints]
 
 
 def point_jacobians(
-    data: pin.Data, support: np.ndarray, points: np.ndarray, joints: np.ndarray
+    jacobian: np.ndarray, support: np.ndarray, points: np.ndarray, joints: np.ndarray
 ) -> np.ndarray:
-    """World-frame linear Jacobians of points ``p_i`` on ``joints[i]``: shape (P, 3, nv)."""
-    jac = np.asarray(data.J)
+    """World-frame linear Jacobians of points ``p_i`` on ``joints[i]``: shape (P, 3, nv), from
+    the world-frame joint Jacobians ``jacobian`` (6, nv) as in :func:`point_rows`."""
+    jac = np.asarray(jacobian)
     lin = jac[None, :3, :] - np.cross(points[:, :, None], jac[None, 3:, :], axis=1)
     return lin * support[joints][:, None, :]
 

@@ -135,7 +135,7 @@ def joint_moment(
     """``M = sum_i J_i^T F_i`` (eq. 15) for forces ``F_i`` at world points ``p_i``.
 
     Args:
-        jacobian: pinocchio's world-frame joint Jacobians ``data.J``, shape (6, nv).
+        jacobian: world-frame joint Jacobians (pinocchio's ``data.J``), shape (6, nv).
         support: (njoints, nv) mask of the joints that move each joint.
         points: (P, 3) application points (m).
         forces: (P, 3) forces.

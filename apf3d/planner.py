@@ -372,7 +372,7 @@ class PotentialField:
         dm = self.distance
         f_att, u_att = self._attraction(points)
         goal_distance = self.goal_distance(q, points)
-        jac = dm.data.J
+        jac = dm.jacobian
         moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
         u_rep = u_rep1 = 0.0
         if contacts.pair.size:

@@ -69,15 +69,13 @@ def _time_step(field: PotentialField, q: np.ndarray, repeats: int) -> float:
 def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str, float]:
     """Median microseconds of each part of a step, timed one after the other."""
     dm = field.distance
-    names = ("kinematics", "joint_poses", "broad_phase", "narrow_phase", "fields_and_update")
+    names = ("kinematics", "broad_phase", "narrow_phase", "fields_and_update")
     times: dict[str, list[float]] = {k: [] for k in names}
     for q in qs:
         best = dict.fromkeys(names, np.inf)
         for _ in range(repeats):
             t = [time.perf_counter()]
-            pin.computeJointJacobians(dm.model, dm.data, q)
-            t.append(time.perf_counter())
-            dm._read_poses()
+            dm.update(q)
             t.append(time.perf_counter())
             broad = dm._broad()
             t.append(time.perf_counter())
@@ -148,7 +146,7 @@ def _floor_model(robot: Robot, obstacles: list[Obstacle]
 
 def format_profile(rows: list[dict[str, Any]]) -> str:
     """A table of :func:`profile_step` rows."""
-    parts = ("kinematics", "joint_poses", "broad_phase", "narrow_phase", "fields_and_update")
+    parts = ("kinematics", "broad_phase", "narrow_phase", "fields_and_update")
     head = (f"{'robot':<7} {'obstacles':>9} {'median us':>10} {'p95 us':>9} {'C++ floor us':>12}"
             f" {'ratio':>6} | " + " ".join(f"{p[:12]:>12}" for p in parts))
     lines = [head, "-" * len(head)]

@@ -386,7 +386,7 @@ def test_profile(cli: tuple[Path, dict[str, Run]]) -> None:
     assert {"robot", "obstacles", "median_step_us", "p95_step_us", "breakdown"} <= set(data)
     assert data["robot"] == "panda" and data["obstacles"] == 3 and data["samples"] == 5
     assert 0 < data["median_step_us"] <= data["p95_step_us"]
-    assert {"kinematics", "joint_poses", "broad_phase", "narrow_phase",
+    assert {"kinematics", "broad_phase", "narrow_phase",
             "fields_and_update"} <= set(data["breakdown"])
     assert all(v >= 0 for v in data["breakdown"].values())
 

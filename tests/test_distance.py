@@ -75,8 +75,8 @@ def test_distance_gradient_finite_differences(panda, mode):
     dm.update(q)
     c = dm.contacts()
     assert c.pair.size > 3
-    rows = point_rows(dm.data, dm.support, c.point, c.normal, c.joint)
-    rows_other = point_rows(dm.data, dm.support, c.other, -c.normal, c.other_joint)
+    rows = point_rows(dm.jacobian, dm.support, c.point, c.normal, c.joint)
+    rows_other = point_rows(dm.jacobian, dm.support, c.other, -c.normal, c.other_joint)
     rows = rows + np.where(c.is_self[:, None], rows_other, 0.0)
     eps = 1e-6
     for k in range(7):
@@ -101,7 +101,7 @@ def test_point_jacobians_finite_differences(ur5):
     pts = points(q)
     pin.computeJointJacobians(model, data, q)
     dm_support = DistanceModel(ur5, []).support
-    jac = point_jacobians(data, dm_support, pts, joints)
+    jac = point_jacobians(data.J, dm_support, pts, joints)
     eps = 1e-6
     for k in range(model.nv):
         dq = np.zeros(model.nv)
