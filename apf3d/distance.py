@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from apf3d.kinematics import Kinematics
+from apf3d.kinematics import Kinematics, _forward
 from apf3d.robot import Robot
 from apf3d.scene import Obstacle
 
@@ -145,6 +145,8 @@ class DistanceModel:
         #: (6, nv) pinocchio's world-frame joint Jacobian ``data.J`` at the last :meth:`update`
         #: (updated in place).
         self.jacobian = self.kinematics.jacobian
+        #: :meth:`screen_segment` is available (compiled kinematics).
+        self.screening = self.kinematics.compiled
 
     # ------------------------------------------------------------------ construction
     def _set_robot(self, robot: Robot, mode: str) -> None:
@@ -257,6 +259,45 @@ class DistanceModel:
             normal[i] = -np.asarray(results[i].normal)
         return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
                         other_joint=other_joint, pair=idx[2], is_self=is_self, lower_bound=lower)
+
+    def any_within(self, margin: float) -> bool:
+        """True when some pair (robot-obstacle or robot-robot) is closer than ``margin`` (m, at
+        most; in contact or penetrating counts) at the configuration of the last
+        :meth:`update`: the pairs of the broad phase within the margin, one coal distance each,
+        stopping at the first that is."""
+        idx, n_env, _, used, world_rot, world_trans = self._broad(margin + 1e-9)
+        if idx.shape[1] == 0:
+            return False
+        shapes, tfs = self._rob_shapes, self._rob_tf
+        for g in used.tolist():
+            tfs[g].setTransform(world_rot[g], world_trans[g])
+        if not self._results:
+            self._results.append(coal.DistanceResult())
+        res, req, distance = self._results[0], self._request, coal.distance
+        for i, (a, b) in enumerate(zip(idx[0].tolist(), idx[1].tolist(), strict=True)):
+            shape2, tf2 = (self._obs_shapes[b], self._obs_tf[b]) if i < n_env else \
+                (shapes[b], tfs[b])
+            res.clear()
+            if distance(shapes[a], tfs[a], shape2, tf2, req, res) <= margin:
+                return True
+        return False
+
+    def screen_segment(self, qa: np.ndarray, qb: np.ndarray, n: int, samples: np.ndarray,
+                       within: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The broad phase at samples ``k`` (of ``samples``) ``qa + (qb - qa) (k + 1) / n`` of a
+        straight segment, in one compiled call: per sample, the number of candidate pairs
+        within ``within`` m and the lower bound of the robot-obstacle pairs left out. A sample
+        without candidates needs no coal call: its :meth:`contacts` ``(within)`` would be empty,
+        with that lower bound. None when the kinematics are not compiled (the caller checks
+        sample by sample).
+        """
+        kin = self.kinematics
+        if not self.screening:
+            return None
+        return _screen_segment(np.asarray(qa, dtype=float), np.asarray(qb, dtype=float), n,
+                               np.asarray(samples, dtype=np.int64), kin._parent, kin._kind,
+                               kin._axis, kin._index, kin._placement, self._rob_joint,
+                               self._rob, self._obs, self._self, within)
 
     # ------------------------------------------------------------------ names for messages
     def pair_names(self, pair: int) -> tuple[str, str]:
@@ -388,6 +429,29 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
             world_trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
                                  + h[r, 2] * rob[s, 22] + h[r, 3])
     return idx[:, :k].copy(), n_env, lower, used, world_rot, world_trans
+
+
+@njit(cache=True)
+def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, rob_joint, rob,
+                    obs, self_pairs, within):  # pragma: no cover - compiled
+    """Per sample of the segment: (candidate pairs of :func:`_broad_phase` within ``within``,
+    its lower bound), with the poses of :func:`~apf3d.kinematics._forward` (the same arithmetic
+    as :meth:`DistanceModel.update` at the same ``q``)."""
+    count = np.zeros(samples.shape[0], np.int64)
+    lower = np.empty(samples.shape[0])
+    poses = np.empty((parent.shape[0], 4, 4))
+    jac = np.empty((6, qa.shape[0]))
+    q = np.empty_like(qa)
+    for j in range(samples.shape[0]):
+        t = (samples[j] + 1) / n
+        for i in range(qa.shape[0]):
+            q[i] = qa[i] + (qb[i] - qa[i]) * t
+        _forward(q, parent, kind, axis, index, placement, poses, jac)
+        idx, _, low, _, _, _ = _broad_phase(poses, rob_joint, rob, obs, self_pairs, within,
+                                            within)
+        count[j] = idx.shape[1]
+        lower[j] = low
+    return count, lower
 
 
 @njit(cache=True)

@@ -55,8 +55,7 @@ class Field(Protocol):
 
     def step(self, q: np.ndarray, state: Any, scale: float = 1.0) -> np.ndarray: ...
 
-    def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float
-                           ) -> np.ndarray | None: ...
+    def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float) -> bool: ...
 
     def end_effector(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -215,7 +214,7 @@ def _free_kick(ctx: EscapeContext, sigma: float, q: np.ndarray | None = None,
     q = ctx.q if q is None else q
     for _ in range(tries):
         cand = np.clip(q + ctx.rng.normal(0.0, sigma, q.shape), field.lower, field.upper)
-        if field.segment_clearances(q, cand, ctx.resolution) is not None:
+        if field.segment_is_free(q, cand, ctx.resolution):
             return cand
     return None
 

@@ -49,6 +49,8 @@ logger = logging.getLogger(__name__)
 
 #: Smallest step scale of the backtracking line search.
 MIN_STEP_SCALE = 1.0 / 64.0
+#: Samples of a straight segment per compiled broad-phase call (``segment_is_free``).
+SCREEN_BLOCK = 16
 #: Largest magnitude of a numeric option (``seed`` excepted): larger values are mistakes, and
 #: overflow deques, clocks and counts (``progress_window = 2**63``).
 MAX_OPTION = 10**9
@@ -433,29 +435,43 @@ class PotentialField:
                              self.lower, self.upper)
 
     # ------------------------------------------------------------------ straight segments
-    def segment_clearances(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
-                           t0: float | None = None, margin: float = 0.0) -> np.ndarray | None:
-        """Clearances at ``resolution`` along the straight segment, or None if it collides.
+    def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
+                        t0: float | None = None, margin: float = 0.0) -> bool:
+        """True when no sample of the straight segment, every ``resolution`` (rad, the samples
+        of :func:`segment_samples`), brings a pair closer than ``margin`` (m).
 
         With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
-        (each sample becomes a path row). A sample closer than ``margin`` (m) counts as a
-        collision. Only pairs that can come within ``margin`` are computed, so the clearances
-        returned are lower bounds (exact below ``margin``): a cheap collision check.
+        (each sample becomes a path row). The samples go in bisection order, so a collision
+        usually ends the check early. With static obstacles a compiled broad phase screens
+        blocks of samples first (:meth:`~apf3d.distance.DistanceModel.screen_segment`); coal
+        is called only where some pair can come within the margin, and stops at the first
+        pair that does.
         """
-        n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
+        n = segment_samples(qa, qb, resolution)
         order = _bisection_order(n)
-        clear = np.empty(n)
         dm = self.distance
-        for k in order:
+        within = margin + 1e-9
+        screened = not self.dynamic and dm.screening
+        count = np.zeros(0, dtype=np.int64)
+        for j, k in enumerate(order):
+            if screened and j % SCREEN_BLOCK == 0:
+                block = dm.screen_segment(qa, qb, n, np.array(order[j:j + SCREEN_BLOCK]), within)
+                assert block is not None
+                count = block[0]
+            if screened and count[j % SCREEN_BLOCK] == 0:
+                continue
             if t0 is not None and self.dynamic:
                 dm.set_time(t0 + (k + 1) * self.options.dt)
-            q = qa + (qb - qa) * ((k + 1) / n)
-            dm.update(q)
-            contacts = dm.contacts(within=margin + 1e-9)
-            if contacts.distance.size and contacts.distance.min() <= margin:
-                return None
-            clear[k] = contacts.clearance
-        return clear
+            dm.update(qa + (qb - qa) * ((k + 1) / n))
+            if dm.any_within(margin):
+                return False
+        return True
+
+
+def segment_samples(qa: np.ndarray, qb: np.ndarray, resolution: float) -> int:
+    """Number of samples (the end included, the start not) of a straight segment checked every
+    ``resolution`` (rad, infinity norm)."""
+    return max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
 
 
 @njit(cache=True)
@@ -880,19 +896,18 @@ class _Bidirectional:
         field = self.fwd.field
         resolution = min(self.opts.max_step, 0.01)
         margin = _connect_margin(field, self.fwd.state.clearance, self.bwd.state.clearance)
-        clear = field.segment_clearances(self.fwd.q, self.bwd.q, resolution, margin=margin)
-        if clear is None:
+        if not field.segment_is_free(self.fwd.q, self.bwd.q, resolution, margin=margin):
             return False
-        self._join(clear)
+        self._join(segment_samples(self.fwd.q, self.bwd.q, resolution))
         return True
 
-    def _join(self, clear: np.ndarray) -> None:
+    def _join(self, n_checks: int) -> None:
         """Forward rows + the joining segment + the reverse rows backwards (ending at the goal)."""
         fwd, trace = self.fwd, self.fwd.trace
         fwd._close("apf")
         first = len(trace.path) - 1
         qa, qb = fwd.q, self.bwd.q
-        for qk in _segment_rows(fwd.field, qa, qb, len(clear))[:-1]:
+        for qk in _segment_rows(fwd.field, qa, qb, n_checks)[:-1]:
             trace.add_unevaluated(qk)
         trace.segments.append(("connect", first, len(trace.path)))
         self._append_reverse(trace)
@@ -940,11 +955,10 @@ def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Tra
         return False
     resolution = min(field.options.max_step, 0.01)
     margin = _connect_margin(field, clearance, field.evaluate(goal)[0].clearance)
-    clear = field.segment_clearances(q, goal, resolution, t0, margin)
-    if clear is None:
+    if not field.segment_is_free(q, goal, resolution, t0, margin):
         return False
     first = len(trace.path) - 1
-    rows = _segment_rows(field, q, goal, len(clear))
+    rows = _segment_rows(field, q, goal, segment_samples(q, goal, resolution))
     for k, qk in enumerate(rows):
         qk = goal.copy() if k == len(rows) - 1 else qk
         trace.add_unevaluated(qk, float(np.max(np.abs(goal - qk))))

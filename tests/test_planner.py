@@ -150,3 +150,37 @@ def test_records_of_a_joined_path_are_the_forward_field(name):
                                atol=1e-15)
     np.testing.assert_array_equal(result.goal_distance, [s.goal_distance for s in states])
     np.testing.assert_array_equal(result.clearance, [s.clearance for s in states])
+
+
+@pytest.mark.parametrize("name", ["panda_gap", "ur5_pole"])
+def test_segment_check_equals_every_pair_at_every_sample(name):
+    """A straight segment is free exactly when no pair, at any of its samples, is within the
+    margin: the screened, early-exit check against coal on every robot-obstacle and self pair;
+    the same answer without the compiled screening."""
+    from apf3d.distance import DistanceModel
+    from apf3d.planner import PotentialField, segment_samples
+
+    scene = load_scene(SCENES / f"{name}.toml")
+    opts = PlannerOptions.from_mapping(scene.planner)
+    field = PotentialField(scene.robot, scene.obstacles, scene.goal, opts)
+    plain = PotentialField(scene.robot, scene.obstacles, scene.goal, opts)
+    plain.distance.screening = False
+    every = DistanceModel(scene.robot, scene.obstacles, influence_distance=1e6,
+                          self_influence_distance=1e6 if opts.self_repulsive_gain > 0 else 0.0)
+    rng = np.random.default_rng(4)
+    robot = scene.robot
+    outcomes = []
+    for _ in range(30):
+        qa, qb = (rng.uniform(robot.lower, robot.upper) for _ in range(2))
+        qb = qa + (qb - qa) * rng.uniform(0.05, 0.4)
+        for margin in (0.0, 0.005, 0.05):
+            free = field.segment_is_free(qa, qb, 0.01, margin=margin)
+            n = segment_samples(qa, qb, 0.01)
+            closest = np.inf
+            for k in range(n):
+                every.update(qa + (qb - qa) * ((k + 1) / n))
+                closest = min(closest, float(every.contacts().distance.min()))
+            assert free == (closest > margin), (margin, closest)
+            assert plain.segment_is_free(qa, qb, 0.01, margin=margin) == free
+            outcomes.append(free)
+    assert any(outcomes) and not all(outcomes)
