@@ -207,3 +207,61 @@ def _repulsion_moment(jacobian, support, distance, normal, point, joint, other, 
         _add_moment(jacobian, support, other[selfs], force[selfs], other_joint[selfs], -1.0,
                     out)
     return potential, unscaled
+
+
+@njit(cache=True)
+def field(jacobian, support, points, goals, att_joint, att_gain, conic_distance,
+          distance, normal, point, joint, other, other_joint, is_self, lower_bound,
+          env_gain, self_gain, env_influence, self_influence,
+          q, lower, upper, limit_margin, limit_gain, q_goal, joint_gain, repulsion_scaling
+          ):  # pragma: no cover - compiled
+    """The whole field of one configuration in one call: attraction of the points to their
+    goals, repulsion of the contacts, the joint-limit barrier and the joint-space attraction.
+
+    ``q_goal`` is the joint goal (empty for a position goal); the repulsion is scaled by
+    ``min(1, |q - q_goal|_2 / repulsion_scaling)`` for a joint goal, by ``min(1, |p_0 - goal_0|
+    / repulsion_scaling)`` for a position goal (1 when ``repulsion_scaling <= 0``).
+
+    Returns (moment (nv,), potential, the repulsion's potential at scale 1, goal distance
+    (``|q - q_goal|_inf`` rad or ``|p_0 - goal_0|`` m), robot-obstacle clearance (m, the
+    smallest robot-obstacle distance and ``lower_bound``)). The same numbers as
+    :func:`attractive`, :func:`joint_moment`, :func:`repulsion_moment` and
+    :func:`joint_limit` called one by one, up to the order of the sums.
+    """
+    nv = q.shape[0]
+    force, u_att = _attractive(points - goals, att_gain, conic_distance)
+    moment = np.zeros(nv)
+    _add_moment(jacobian, support, points, force, att_joint, 1.0, moment)
+    if q_goal.shape[0]:
+        goal_distance = 0.0
+        sq = 0.0
+        for k in range(nv):
+            e = q[k] - q_goal[k]
+            goal_distance = max(goal_distance, abs(e))
+            sq += e * e
+        scale_distance = np.sqrt(sq)
+    else:
+        x, y, z = points[0, 0] - goals[0, 0], points[0, 1] - goals[0, 1], points[0, 2] - goals[0, 2]
+        goal_distance = np.sqrt(x * x + y * y + z * z)
+        scale_distance = goal_distance
+    scale = 1.0 if repulsion_scaling <= 0.0 else min(1.0, scale_distance / repulsion_scaling)
+    u_rep = u_rep1 = 0.0
+    if distance.shape[0]:
+        u_rep, u_rep1 = _repulsion_moment(jacobian, support, distance, normal, point, joint,
+                                          other, other_joint, is_self, env_gain, self_gain,
+                                          env_influence, self_influence, scale, moment)
+    f_lim, u_lim = _joint_limit(q, lower, upper, limit_margin, limit_gain)
+    if q_goal.shape[0] and joint_gain != 0.0:
+        sq = 0.0
+        for k in range(nv):
+            e = q[k] - q_goal[k]
+            f_lim[k] -= joint_gain * e
+            sq += e * e
+        u_lim += 0.5 * joint_gain * sq
+    for k in range(nv):
+        moment[k] += f_lim[k]
+    clearance = lower_bound
+    for i in range(distance.shape[0]):
+        if not is_self[i]:
+            clearance = min(clearance, distance[i])
+    return moment, u_att + u_rep + u_lim, u_rep1, goal_distance, clearance

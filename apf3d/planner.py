@@ -253,6 +253,9 @@ class PotentialField:
         self._att_goal = self._goal_positions(goal)
         self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
         self._ee_data = robot.model.createData()
+        self._q_goal = np.zeros(0) if goal.q is None else np.asarray(goal.q, dtype=float)
+        self._repulsion_scaling = (options.goal_repulsion_scaling if goal.q is not None
+                                   else options.goal_repulsion_distance)
         #: A temporary end-effector attractor (escape strategy), with its gain.
         self.virtual_target: np.ndarray | None = None
         self.virtual_gain = options.attractive_gain
@@ -372,6 +375,17 @@ class PotentialField:
         of :meth:`evaluate` after kinematics and distances)."""
         opts = self.options
         dm = self.distance
+        if self.virtual_target is None and not self.virtual_obstacles:
+            # the common case in one compiled call (the same sums as below, in one kernel)
+            moment, potential, u_rep1, goal_distance, clearance = fields.field(
+                dm.jacobian, dm.support, points, self._att_goal, self._att_joint,
+                opts.attractive_gain, opts.conic_distance, contacts.distance, contacts.normal,
+                contacts.point, contacts.joint, contacts.other, contacts.other_joint,
+                contacts.is_self, contacts.lower_bound, opts.repulsive_gain,
+                opts.self_repulsive_gain, opts.influence_distance, opts.self_influence_distance,
+                q, self.lower, self.upper, opts.joint_limit_margin, opts.joint_limit_gain,
+                self._q_goal, opts.joint_attractive_gain, self._repulsion_scaling)
+            return FieldState(moment, potential, clearance, goal_distance, contacts, u_rep1)
         f_att, u_att = self._attraction(points)
         goal_distance = self.goal_distance(q, points)
         jac = dm.jacobian
@@ -501,6 +515,7 @@ def warm_up() -> None:
     q = np.zeros(robot.nq)
     state, _ = field.evaluate(q)
     field.step(q, state)
+    field.segment_is_free(q, q + 0.05, 0.01, margin=0.5)
     fields.repulsive(np.array([0.05]), 1.0, 0.1)
 
 
