@@ -138,6 +138,7 @@ class DistanceModel:
         self._self = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
+        self._functors: dict[int, coal.ComputeDistance] = {}
         self.support = _support_mask(robot.model)
         self.kinematics = Kinematics(robot.model)
         #: (nj, 4, 4) world poses of the joints at the last :meth:`update` (updated in place).
@@ -235,20 +236,20 @@ class DistanceModel:
         if n == 0:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
                             _EMPTY_B, lower)
-        shapes, tfs = self._rob_shapes, self._rob_tf
+        tfs = self._rob_tf
         for g in used.tolist():
             tfs[g].setTransform(world_rot[g], world_trans[g])
         while len(self._results) < n:
             self._results.append(coal.DistanceResult())
         results = self._results[:n]
-        req, distance = self._request, coal.distance
-        first, second = idx[0].tolist(), idx[1].tolist()
-        others = [(self._obs_shapes[o], self._obs_tf[o]) for o in second[:n_env]]
-        others += [(shapes[b], tfs[b]) for b in second[n_env:]]
-        for res, a, (shape2, tf2) in zip(results, first, others, strict=True):
+        req, functor = self._request, self._functor
+        dist = []
+        for res, a, b, pair in zip(results, idx[0].tolist(), idx[1].tolist(), idx[2].tolist(),
+                                   strict=True):
             res.clear()
-            distance(shapes[a], tfs[a], shape2, tf2, req, res)
-        dist = np.array([res.min_distance for res in results])
+            dist.append(functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env
+                                            else tfs[b], req, res))
+        dist = np.array(dist)
         p1 = np.array([res.getNearestPoint1() for res in results])
         p2 = np.array([res.getNearestPoint2() for res in results])
         normal, joint, other_joint, is_self, touching = _finish(
@@ -260,6 +261,16 @@ class DistanceModel:
         return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
                         other_joint=other_joint, pair=idx[2], is_self=is_self, lower_bound=lower)
 
+    def _functor(self, pair: int, a: int, b: int) -> coal.ComputeDistance:
+        """Coal's distance functor of pair ``pair`` (robot shape ``a`` and obstacle or robot shape
+        ``b``), made on first use: a call costs ~1.4 us less than ``coal.distance`` and gives
+        the same results (it keeps no state between calls with this request)."""
+        f = self._functors.get(pair)
+        if f is None:
+            other = self._obs_shapes[b] if pair < self._n_env else self._rob_shapes[b]
+            f = self._functors[pair] = coal.ComputeDistance(self._rob_shapes[a], other)
+        return f
+
     def any_within(self, margin: float) -> bool:
         """True when some pair (robot-obstacle or robot-robot) is closer than ``margin`` (m, at
         most; in contact or penetrating counts) at the configuration of the last
@@ -268,17 +279,16 @@ class DistanceModel:
         idx, n_env, _, used, world_rot, world_trans = self._broad(margin + 1e-9)
         if idx.shape[1] == 0:
             return False
-        shapes, tfs = self._rob_shapes, self._rob_tf
+        tfs = self._rob_tf
         for g in used.tolist():
             tfs[g].setTransform(world_rot[g], world_trans[g])
         if not self._results:
             self._results.append(coal.DistanceResult())
-        res, req, distance = self._results[0], self._request, coal.distance
-        for i, (a, b) in enumerate(zip(idx[0].tolist(), idx[1].tolist(), strict=True)):
-            shape2, tf2 = (self._obs_shapes[b], self._obs_tf[b]) if i < n_env else \
-                (shapes[b], tfs[b])
+        res, req, functor = self._results[0], self._request, self._functor
+        for a, b, pair in zip(idx[0].tolist(), idx[1].tolist(), idx[2].tolist(), strict=True):
             res.clear()
-            if distance(shapes[a], tfs[a], shape2, tf2, req, res) <= margin:
+            if functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env else tfs[b],
+                                   req, res) <= margin:
                 return True
         return False
 
