@@ -243,13 +243,13 @@ class DistanceModel:
             self._results.append(coal.DistanceResult())
         results = self._results[:n]
         req, functor = self._request, self._functor
-        dist = []
+        found = []
         for res, a, b, pair in zip(results, idx[0].tolist(), idx[1].tolist(), idx[2].tolist(),
                                    strict=True):
             res.clear()
-            dist.append(functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env
-                                            else tfs[b], req, res))
-        dist = np.array(dist)
+            found.append(functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env
+                                             else tfs[b], req, res))
+        dist = np.array(found)
         p1 = np.array([res.getNearestPoint1() for res in results])
         p2 = np.array([res.getNearestPoint2() for res in results])
         normal, joint, other_joint, is_self, touching = _finish(
