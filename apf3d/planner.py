@@ -75,7 +75,9 @@ class PlannerOptions:
         self_repulsive_gain: K_rep between the robot's own links.
         self_influence_distance: Q* (m) between the robot's own links; 0 disables.
         step_gain: alpha of eq. 22 (rad per unit moment).
-        max_step: largest joint motion (rad, infinity norm) of one iteration.
+        max_step: largest joint motion (rad, infinity norm) of one iteration. With moving
+            obstacles every row is a clock tick, and the step is also capped at
+            ``dt`` times the robot's smallest joint velocity limit.
         max_iterations: criterion c of Table I.
         joint_tolerance: a joint goal is reached within this (rad, infinity norm).
         position_tolerance: a position goal is reached within this (m).
@@ -119,7 +121,7 @@ class PlannerOptions:
     self_repulsive_gain: float = 0.0005
     self_influence_distance: float = 0.02
     step_gain: float = 0.5
-    max_step: float = 0.02
+    max_step: float = 0.03
     max_iterations: int = 3000
     joint_tolerance: float = 0.01
     position_tolerance: float = 0.005
@@ -253,6 +255,11 @@ class PotentialField:
         self._att_goal = self._goal_positions(goal)
         self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
         self._ee_data = robot.model.createData()
+        vlim = np.asarray(robot.velocity_limit, dtype=float)
+        vlim = vlim[np.isfinite(vlim) & (vlim > 0)]
+        #: largest step of one clock tick with moving obstacles (rad): dt times the smallest
+        #: joint velocity limit
+        self._tick_step = options.dt * float(vlim.min()) if vlim.size else np.inf
         self._q_goal = np.zeros(0) if goal.q is None else np.asarray(goal.q, dtype=float)
         self._repulsion_scaling = (options.goal_repulsion_scaling if goal.q is not None
                                    else options.goal_repulsion_distance)
@@ -445,7 +452,8 @@ class PotentialField:
         potential (a backtracking line search), so the descent settles instead of oscillating.
         """
         opts = self.options
-        return _bounded_step(q, state.moment, opts.step_gain * scale, opts.max_step * scale,
+        cap = min(opts.max_step, self._tick_step) if self.dynamic else opts.max_step
+        return _bounded_step(q, state.moment, opts.step_gain * scale, cap * scale,
                              self.lower, self.upper)
 
     # ------------------------------------------------------------------ straight segments

@@ -32,7 +32,8 @@ def test_every_scene_is_solved_and_validated(path):
     # independent re-validation, finer than the planner's own
     assert validate_path(scene.robot, scene, result.path, resolution=0.005, t=result.t).valid
     assert len(result.clearance) == len(result.potential) == len(result.path)
-    assert np.all(np.abs(np.diff(result.path, axis=0)) <= 0.02 + 1e-12)
+    max_step = PlannerOptions.from_mapping(scene.planner).max_step
+    assert np.all(np.abs(np.diff(result.path, axis=0)) <= max_step + 1e-12)
 
 
 def test_paper_scenes_keep_clearance():

@@ -153,7 +153,8 @@ def test_fallback_is_logged_and_invalid_paths_raise(planned, monkeypatch, caplog
     monkeypatch.setattr(pp, "_smooth", lambda *a, **k: straight)
     with caplog.at_level(logging.INFO, logger="apf3d.postprocess"):
         traj = make_trajectory(scene.robot, scene, result)
-    assert "fell back to the simplified path" in caplog.text
+    # to the simplified path, or to its 5 mm margin variant when that one's timing collides
+    assert "fell back to the simplified" in caplog.text
     _, q, _, _ = traj.sample(RATE)
     assert validate_path(scene.robot, scene, q).valid
     # a colliding input path is never timed
