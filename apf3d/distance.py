@@ -35,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from apf3d import gjk
 from apf3d.kinematics import Kinematics, _forward
 from apf3d.robot import Robot
 from apf3d.scene import Obstacle
@@ -136,9 +137,14 @@ class DistanceModel:
         self._n_env = len(self._rob_shapes) * self._n_obs
         self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
         self._self = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
+        #: every pair's last separation (GJK's warm start), by pair index
+        self._guesses = np.zeros((self._n_env + len(self._self), 3))
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self._functors: dict[int, coal.ComputeDistance] = {}
+        #: separated pairs go through the compiled GJK (:mod:`apf3d.gjk`), the others (and
+        #: every pair when False) through coal
+        self.compiled_pairs = True
         self.support = _support_mask(robot.model)
         self.kinematics = Kinematics(robot.model)
         #: (nj, 4, 4) world poses of the joints at the last :meth:`update` (updated in place).
@@ -168,6 +174,7 @@ class DistanceModel:
         #: bounding capsule ends (4:7, 7:10) and radius (10), placement rotation (11:20, row
         #: major) and translation (20:23); see :func:`_broad_phase`.
         self._rob = _robot_rows(robot, mode, [(s, p) for s, _, p, _ in items])
+        self._rob_table = _robot_table(robot, mode, self._rob_shapes)
 
     def _set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
         """Coal shapes and transforms of the obstacles, and their box-plus-radius bounds."""
@@ -180,6 +187,12 @@ class DistanceModel:
             halves[k], radii[k], self._obs_local[k] = _obstacle_bound(obs, shape)
         #: per obstacle, in the world: rotation (0:9, row major), bound centre (9:12), bound half
         #: extents (12:15) and radius (15), bounding-sphere radius around the centre (16)
+        n_s = len(self._rob_shapes)
+        #: :func:`apf3d.gjk.pack` of the robot shapes, then the obstacles
+        self._gjk = gjk.pack([self._rob_table, gjk.shape_table(self._obs_shapes)])
+        #: world poses of the robot shapes (set per step), then of the obstacles
+        self._pose_rot = np.zeros((n_s + n, 3, 3))
+        self._pose_trans = np.zeros((n_s + n, 3))
         self._obs = np.zeros((n, 17))
         self._obs[:, 12:15] = halves
         self._obs[:, 15] = radii
@@ -204,6 +217,8 @@ class DistanceModel:
         """Move obstacle ``k`` (index in the obstacle list) to the world pose ``pose``."""
         rot, trans = pose.rotation, pose.translation
         self._obs_tf[k].setTransform(rot, trans)
+        self._pose_rot[len(self._rob_shapes) + k] = rot
+        self._pose_trans[len(self._rob_shapes) + k] = trans
         self._obs[k, 0:9] = rot.ravel()
         self._obs[k, 9:12] = rot @ self._obs_local[k] + trans
 
@@ -236,30 +251,50 @@ class DistanceModel:
         if n == 0:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
                             _EMPTY_B, lower)
-        tfs = self._rob_tf
-        for g in used.tolist():
-            tfs[g].setTransform(world_rot[g], world_trans[g])
-        while len(self._results) < n:
-            self._results.append(coal.DistanceResult())
-        results = self._results[:n]
-        req, functor = self._request, self._functor
-        found = []
-        for res, a, b, pair in zip(results, idx[0].tolist(), idx[1].tolist(), idx[2].tolist(),
-                                   strict=True):
-            res.clear()
-            found.append(functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env
-                                             else tfs[b], req, res))
-        dist = np.array(found)
-        p1 = np.array([res.getNearestPoint1() for res in results])
-        p2 = np.array([res.getNearestPoint2() for res in results])
+        if self.compiled_pairs:
+            n_s = len(self._rob_shapes)
+            self._pose_rot[:n_s] = world_rot
+            self._pose_trans[:n_s] = world_trans
+            dist, p1, p2, to_coal = gjk.pair_distances(
+                idx, n_env, n_s, self._pose_rot, self._pose_trans, *self._gjk, self._guesses)
+            todo = np.flatnonzero(to_coal).tolist()
+        else:
+            dist, p1, p2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+            todo = list(range(n))
+        results = self._coal_pairs(idx, n_env, used, world_rot, world_trans, todo, dist, p1, p2)
         normal, joint, other_joint, is_self, touching = _finish(
             p1, p2, dist, idx, n_env, self._rob_joint, _CONTACT_DISTANCE)
         for i in touching.tolist():
             # In contact or penetrating: the witness points say nothing about the direction;
-            # coal's normal points from object 1 (robot) to object 2.
+            # coal's normal points from object 1 (robot) to object 2. (Only coal's pairs can
+            # touch: the compiled ones stop gjk.CONTACT away.)
             normal[i] = -np.asarray(results[i].normal)
         return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
                         other_joint=other_joint, pair=idx[2], is_self=is_self, lower_bound=lower)
+
+    def _coal_pairs(self, idx: np.ndarray, n_env: int, used: np.ndarray, world_rot: np.ndarray,
+                    world_trans: np.ndarray, todo: list[int], dist: np.ndarray, p1: np.ndarray,
+                    p2: np.ndarray) -> dict[int, coal.DistanceResult]:
+        """Coal's distances and witness points of the candidate pairs ``todo`` (written into
+        ``dist``, ``p1``, ``p2``); their results by candidate index."""
+        if not todo:
+            return {}
+        tfs = self._rob_tf
+        for g in used.tolist():
+            tfs[g].setTransform(world_rot[g], world_trans[g])
+        while len(self._results) < len(todo):
+            self._results.append(coal.DistanceResult())
+        req, functor = self._request, self._functor
+        out = {}
+        for res, i in zip(self._results, todo, strict=False):
+            a, b, pair = int(idx[0, i]), int(idx[1, i]), int(idx[2, i])
+            res.clear()
+            dist[i] = functor(pair, a, b)(tfs[a], self._obs_tf[b] if i < n_env else tfs[b],
+                                          req, res)
+            p1[i] = res.getNearestPoint1()
+            p2[i] = res.getNearestPoint2()
+            out[i] = res
+        return out
 
     def _functor(self, pair: int, a: int, b: int) -> coal.ComputeDistance:
         """Coal's distance functor of pair ``pair`` (robot shape ``a`` and obstacle or robot shape
@@ -344,6 +379,23 @@ def _robot_rows(robot: Robot, mode: str, items: list[tuple[coal.CollisionGeometr
 
 #: ``_robot_rows`` of the robots alive, by ``id``.
 _ROBOT_ROWS: dict[int, np.ndarray] = {}
+
+
+def _robot_table(robot: Robot, mode: str, shapes: list[coal.CollisionGeometry]
+                 ) -> tuple[np.ndarray, ...]:
+    """:func:`apf3d.gjk.shape_table` of the robot's shapes, computed once per robot (reading a
+    hull's edge graph through the bindings costs ~5 ms for the Panda)."""
+    if mode != "nearest":
+        return gjk.shape_table(shapes)
+    cached = _ROBOT_TABLES.get(id(robot))
+    if cached is None:
+        cached = _ROBOT_TABLES[id(robot)] = gjk.shape_table(shapes)
+        weakref.finalize(robot, _ROBOT_TABLES.pop, id(robot), None)
+    return cached
+
+
+#: ``_robot_table`` of the robots alive, by ``id``.
+_ROBOT_TABLES: dict[int, tuple[np.ndarray, ...]] = {}
 
 _EMPTY = np.zeros(0, dtype=np.int64)
 _EMPTY_F = np.zeros(0)

@@ -147,10 +147,13 @@ def test_records_of_a_joined_path_are_the_forward_field(name):
     opts = PlannerOptions.from_mapping(scene.planner)
     field = PotentialField(scene.robot, scene.obstacles, scene.goal, opts)
     states = [field.evaluate(q)[0] for q in result.path]
-    np.testing.assert_allclose(result.potential, [s.potential for s in states], rtol=1e-12,
+    # GJK starts each pair from that field's last separation of it (a warm start): two fields
+    # agree to GJK's tolerance (relative 1e-8 on the squared distance), not bit for bit
+    np.testing.assert_allclose(result.potential, [s.potential for s in states], rtol=1e-7,
                                atol=1e-15)
     np.testing.assert_array_equal(result.goal_distance, [s.goal_distance for s in states])
-    np.testing.assert_array_equal(result.clearance, [s.clearance for s in states])
+    np.testing.assert_allclose(result.clearance, [s.clearance for s in states], rtol=1e-8,
+                               atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["panda_gap", "ur5_pole"])
