@@ -252,11 +252,7 @@ class DistanceModel:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
                             _EMPTY_B, lower)
         if self.compiled_pairs:
-            n_s = len(self._rob_shapes)
-            self._pose_rot[:n_s] = world_rot
-            self._pose_trans[:n_s] = world_trans
-            dist, p1, p2, to_coal = gjk.pair_distances(
-                idx, n_env, n_s, self._pose_rot, self._pose_trans, *self._gjk, self._guesses)
+            dist, p1, p2, to_coal = self._compiled_pairs(idx, n_env, world_rot, world_trans)
             todo = np.flatnonzero(to_coal).tolist()
         else:
             dist, p1, p2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
@@ -310,7 +306,7 @@ class DistanceModel:
         """True when some pair (robot-obstacle or robot-robot) is closer than ``margin`` (m, at
         most; in contact or penetrating counts) at the configuration of the last
         :meth:`update`: the pairs of the broad phase within the margin, one coal distance each,
-        stopping at the first that is."""
+        stopping at the first that is (faster here than computing them all compiled)."""
         idx, n_env, _, used, world_rot, world_trans = self._broad(margin + 1e-9)
         if idx.shape[1] == 0:
             return False
@@ -326,6 +322,16 @@ class DistanceModel:
                                    req, res) <= margin:
                 return True
         return False
+
+    def _compiled_pairs(self, idx: np.ndarray, n_env: int, world_rot: np.ndarray,
+                        world_trans: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`apf3d.gjk.pair_distances` of the candidate pairs ``idx``."""
+        n_s = len(self._rob_shapes)
+        self._pose_rot[:n_s] = world_rot
+        self._pose_trans[:n_s] = world_trans
+        return gjk.pair_distances(idx, n_env, n_s, self._pose_rot, self._pose_trans, *self._gjk,
+                                  self._guesses)
 
     def screen_segment(self, qa: np.ndarray, qb: np.ndarray, n: int, samples: np.ndarray,
                        within: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -427,21 +433,16 @@ def world_points(homogeneous: np.ndarray, joints: np.ndarray, offsets: np.ndarra
 
 
 @njit(cache=True)
-def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
-                 self_limit):  # pragma: no cover - compiled
-    """Candidate pairs of one configuration (``rob``, ``obs``: see ``DistanceModel``).
-
-    Returns (idx, n_env, lower, used, world_rot, world_trans): ``idx`` (3, K) holds robot shape
-    ``idx[0, i]``, obstacle ``idx[1, i]`` for the first ``n_env`` pairs and robot shape
-    ``idx[1, i]`` after them, and the pair index ``idx[2, i]``; ``lower`` is the smallest lower
-    bound of the robot-obstacle pairs left out (inf if none); ``used`` lists the robot shapes
-    in some pair; ``world_rot``, ``world_trans`` are the shapes' world poses (set for ``used``).
-    """
+def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_limit,
+                idx):  # pragma: no cover - compiled
+    """The pairs whose bounds come within the limits, into ``idx`` (3, K) (only counted when
+    ``idx`` has no columns): returns (pairs, robot-obstacle pairs, lower bound of the
+    robot-obstacle pairs left out, which robot shapes are in some pair)."""
     n_s, n_o = rob_joint.shape[0], obs.shape[0]
+    keep = idx.shape[1] > 0
     centers = world_points(homogeneous, rob_joint, rob[:, 0:3])
     ends_a = world_points(homogeneous, rob_joint, rob[:, 4:7])
     ends_b = world_points(homogeneous, rob_joint, rob[:, 7:10])
-    idx = np.empty((3, n_s * n_o + self_pairs.shape[0]), np.int64)
     is_used = np.zeros(n_s, np.bool_)
     k = 0
     lower = np.inf
@@ -460,7 +461,8 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
                 capsule = _capsule_bound(ax, ay, az, ux, uy, uz, uu, rob[s, 10], obs[o])
                 bound = max(bound, capsule)
             if bound <= env_limit:
-                idx[0, k], idx[1, k], idx[2, k] = s, o, s * n_o + o
+                if keep:
+                    idx[0, k], idx[1, k], idx[2, k] = s, o, s * n_o + o
                 is_used[s] = True
                 k += 1
             elif bound < lower:
@@ -476,9 +478,28 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
             capsule = _segment_distance(ends_a[a], ends_b[a], ends_a[c], ends_b[c])
             bound = max(bound, capsule - rob[a, 10] - rob[c, 10])
         if bound <= self_limit:
-            idx[0, k], idx[1, k], idx[2, k] = a, c, n_s * n_o + i
+            if keep:
+                idx[0, k], idx[1, k], idx[2, k] = a, c, n_s * n_o + i
             is_used[a] = is_used[c] = True
             k += 1
+    return k, n_env, lower, is_used
+
+
+@njit(cache=True)
+def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
+                 self_limit):  # pragma: no cover - compiled
+    """Candidate pairs of one configuration (``rob``, ``obs``: see ``DistanceModel``).
+
+    Returns (idx, n_env, lower, used, world_rot, world_trans): ``idx`` (3, K) holds robot shape
+    ``idx[0, i]``, obstacle ``idx[1, i]`` for the first ``n_env`` pairs and robot shape
+    ``idx[1, i]`` after them, and the pair index ``idx[2, i]``; ``lower`` is the smallest lower
+    bound of the robot-obstacle pairs left out (inf if none); ``used`` lists the robot shapes
+    in some pair; ``world_rot``, ``world_trans`` are the shapes' world poses (set for ``used``).
+    """
+    n_s = rob_joint.shape[0]
+    idx = np.empty((3, n_s * obs.shape[0] + self_pairs.shape[0]), np.int64)
+    k, n_env, lower, is_used = _candidates(homogeneous, rob_joint, rob, obs, self_pairs,
+                                           env_limit, self_limit, idx)
     used = np.flatnonzero(is_used)
     world_rot = np.empty((n_s, 3, 3))
     world_trans = np.empty((n_s, 3))
@@ -491,6 +512,16 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
             world_trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
                                  + h[r, 2] * rob[s, 22] + h[r, 3])
     return idx[:, :k].copy(), n_env, lower, used, world_rot, world_trans
+
+
+@njit(cache=True)
+def _count_candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit
+                      ):  # pragma: no cover - compiled
+    """(number of pairs of :func:`_broad_phase` within ``limit`` (both kinds), its lower
+    bound) without building the pair list: the same bounds, for screening."""
+    k, _, lower, _ = _candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit, limit,
+                                 np.empty((3, 0), np.int64))
+    return k, lower
 
 
 @njit(cache=True)
@@ -509,10 +540,7 @@ def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, ro
         for i in range(qa.shape[0]):
             q[i] = qa[i] + (qb[i] - qa[i]) * t
         _forward(q, parent, kind, axis, index, placement, poses, jac)
-        idx, _, low, _, _, _ = _broad_phase(poses, rob_joint, rob, obs, self_pairs, within,
-                                            within)
-        count[j] = idx.shape[1]
-        lower[j] = low
+        count[j], lower[j] = _count_candidates(poses, rob_joint, rob, obs, self_pairs, within)
     return count, lower
 
 

@@ -239,13 +239,16 @@ class PotentialField:
         obstacles: the obstacles.
         goal: the goal.
         options: planner options.
+        distance: a distance model of the same robot, obstacles and distance options to share
+            (e.g. with the reverse descent's field); None builds one.
     """
 
-    def __init__(self, robot: Robot, obstacles, goal: Goal, options: PlannerOptions) -> None:
+    def __init__(self, robot: Robot, obstacles, goal: Goal, options: PlannerOptions,
+                 distance: DistanceModel | None = None) -> None:
         self.robot = robot
         self.options = options
         self.goal = goal
-        self.distance = DistanceModel(
+        self.distance = distance if distance is not None else DistanceModel(
             robot, obstacles, options.control_points, options.influence_distance,
             options.self_influence_distance if options.self_repulsive_gain > 0 else 0.0)
         self.lower, self.upper = robot.lower, robot.upper
@@ -689,7 +692,10 @@ def _make_descent(field: PotentialField, scene: Scene, start: np.ndarray,
     if not opts.bidirectional or scene.goal.q is None or field.dynamic:
         return forward
     back_opts = dataclasses.replace(opts, goal_connect=False, seed=opts.seed + 1)
-    back_field = PotentialField(scene.robot, scene.obstacles, Goal(q=start), back_opts)
+    # the same robot, obstacles and distance options: one distance model serves both (every
+    # evaluation updates it first; nothing keeps its poses between two evaluations)
+    back_field = PotentialField(scene.robot, scene.obstacles, Goal(q=start), back_opts,
+                                distance=field.distance)
     return _Bidirectional(forward, _Descent(back_field, scene.goal.q.copy(), back_opts), opts)
 
 
