@@ -252,8 +252,13 @@ class DistanceModel:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
                             _EMPTY_B, lower)
         if self.compiled_pairs:
-            dist, p1, p2, to_coal = self._compiled_pairs(idx, n_env, world_rot, world_trans)
+            dist, p1, p2, normal, joint, other_joint, is_self, to_coal = self._compiled_pairs(
+                idx, n_env, world_rot, world_trans)
             todo = np.flatnonzero(to_coal).tolist()
+            if not todo:
+                return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
+                                other_joint=other_joint, pair=idx[2], is_self=is_self,
+                                lower_bound=lower)
         else:
             dist, p1, p2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
             todo = list(range(n))
@@ -324,14 +329,13 @@ class DistanceModel:
         return False
 
     def _compiled_pairs(self, idx: np.ndarray, n_env: int, world_rot: np.ndarray,
-                        world_trans: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                        world_trans: np.ndarray) -> tuple[np.ndarray, ...]:
         """:func:`apf3d.gjk.pair_distances` of the candidate pairs ``idx``."""
         n_s = len(self._rob_shapes)
         self._pose_rot[:n_s] = world_rot
         self._pose_trans[:n_s] = world_trans
         return gjk.pair_distances(idx, n_env, n_s, self._pose_rot, self._pose_trans, *self._gjk,
-                                  self._guesses)
+                                  self._guesses, self._rob_joint, _CONTACT_DISTANCE)
 
     def screen_segment(self, qa: np.ndarray, qb: np.ndarray, n: int, samples: np.ndarray,
                        within: float) -> tuple[np.ndarray, np.ndarray] | None:

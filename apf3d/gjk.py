@@ -29,6 +29,8 @@ MAX_ITERATIONS = 64
 #: convergence: the duality gap |v|^2 - v.w below this fraction of |v|^2 (a relative error of
 #: about half of it on the distance)
 TOLERANCE = 1e-8
+#: size of the scratch of :func:`nearest`
+WORK = 52
 
 
 def shape_table(shapes: list[coal.CollisionGeometry]) -> tuple[np.ndarray, ...]:
@@ -270,20 +272,20 @@ def _move(w, wa, wb, sel, m):  # pragma: no cover - compiled
 @njit(cache=True)
 def nearest(kind_a, par_a, verts_a, starts_a, edges_a, rot_a, trans_a,
             kind_b, par_b, verts_b, starts_b, edges_b, rot_b, trans_b,
-            p1, p2, guess):  # pragma: no cover - compiled
+            p1, p2, guess, work, sel):  # pragma: no cover - compiled
     """GJK between the cores of two shapes: (core distance, ok); the cores' witness points in
     ``p1``, ``p2``. ``ok`` is False when the cores come within :data:`CONTACT` of each other or
     the run does not converge (the caller asks coal). ``guess``: the direction to search first
-    (the pair's last ``p1 - p2``, a warm start; zero: the shapes' origins), updated."""
-    w = np.empty((4, 3))
-    wa = np.empty((4, 3))
-    wb = np.empty((4, 3))
-    lam = np.empty(4)
-    sa = np.empty(3)
-    sb = np.empty(3)
-    bary = np.empty(3)
-    best_bary = np.empty(3)
-    sel = np.empty(3, np.int64)
+    (the pair's last ``p1 - p2``, a warm start; zero: the shapes' origins), updated. ``work``
+    (:data:`WORK`,) and ``sel`` (3,) are scratch."""
+    w = work[0:12].reshape(4, 3)
+    wa = work[12:24].reshape(4, 3)
+    wb = work[24:36].reshape(4, 3)
+    lam = work[36:40]
+    sa = work[40:43]
+    sb = work[43:46]
+    bary = work[46:49]
+    best_bary = work[49:52]
     # start from the last separation of this pair, else the difference of the shapes' origins
     vx, vy, vz = guess[0], guess[1], guess[2]
     if vx * vx + vy * vy + vz * vz < 1e-24:
@@ -367,33 +369,47 @@ def pack(tables: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, np.ndarray, 
 
 
 @njit(cache=True)
-def pair_distances(idx, n_env, n_robot, rot, trans, table, verts, graph, guesses
-                   ):  # pragma: no cover - compiled
+def pair_distances(idx, n_env, n_robot, rot, trans, table, verts, graph, guesses, rob_joint,
+                   contact):  # pragma: no cover - compiled
     """Distances and witness points of candidate pairs ``idx`` (see ``DistanceModel``): robot
     shape ``idx[0, i]`` against obstacle ``idx[1, i]`` (the first ``n_env``) or robot shape
     ``idx[1, i]``. ``table``, ``verts``, ``graph``: :func:`pack` of the robot shapes then the
     obstacles; ``rot``, ``trans``: their world poses (obstacle ``o`` at ``n_robot + o``);
     ``guesses``: the last separation of every pair (by pair index ``idx[2, i]``), updated.
-    Returns (distance, point on the robot, point on the other, flags of the pairs left to
-    coal)."""
+    ``rob_joint``: parent joint of each robot shape.
+
+    Returns (distance, point on the robot, point on the other, unit normal from the other to
+    the robot, joint of the robot point, joint of the other (0: an obstacle), robot-robot flag,
+    flags of the pairs left to coal (their distance, points and normal are for the caller to
+    fill)). The normal is zero where the distance is below ``contact``."""
     n = idx.shape[1]
     dist = np.empty(n)
     p1 = np.zeros((n, 3))
     p2 = np.zeros((n, 3))
+    normal = np.zeros((n, 3))
+    joint = np.empty(n, np.int64)
+    other_joint = np.zeros(n, np.int64)
+    is_self = np.zeros(n, np.bool_)
     coal_pairs = np.zeros(n, np.bool_)
+    work = np.empty(WORK)
+    sel = np.empty(3, np.int64)
     n_starts = verts.shape[0] + 1
     starts = graph[:n_starts]
     edges = graph[n_starts:]
     for i in range(n):
         a = idx[0, i]
         b = idx[1, i] + (n_robot if i < n_env else 0)
+        joint[i] = rob_joint[a]
+        if i >= n_env:
+            other_joint[i] = rob_joint[idx[1, i]]
+            is_self[i] = True
         ka, kb = int(table[a, 0]), int(table[b, 0])
         if ka < 0 or kb < 0:
             coal_pairs[i] = True
             continue
         d, ok = nearest(ka, table[a, 2:], verts, starts, edges, rot[a], trans[a],
                         kb, table[b, 2:], verts, starts, edges, rot[b], trans[b], p1[i], p2[i],
-                        guesses[idx[2, i]])
+                        guesses[idx[2, i]], work, sel)
         ra, rb = table[a, 1], table[b, 1]
         if not ok or d - ra - rb < CONTACT:
             coal_pairs[i] = True
@@ -403,4 +419,8 @@ def pair_distances(idx, n_env, n_robot, rot, trans, table, verts, graph, guesses
             p1[i, r] += ra * u
             p2[i, r] -= rb * u
         dist[i] = d - ra - rb
-    return dist, p1, p2, coal_pairs
+        if dist[i] >= contact:
+            x, y, z = p1[i, 0] - p2[i, 0], p1[i, 1] - p2[i, 1], p1[i, 2] - p2[i, 2]
+            norm = np.sqrt(x * x + y * y + z * z)
+            normal[i, 0], normal[i, 1], normal[i, 2] = x / norm, y / norm, z / norm
+    return dist, p1, p2, normal, joint, other_joint, is_self, coal_pairs

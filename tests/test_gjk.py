@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zlib
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -28,8 +30,8 @@ def _one_pair(a, ta: pin.SE3, b, tb: pin.SE3, guess=None):
     trans = np.array([ta.translation, tb.translation])
     guesses = np.zeros((1, 3)) if guess is None else guess
     idx = np.zeros((3, 1), dtype=np.int64)
-    dist, p1, p2, to_coal = gjk.pair_distances(idx, 1, 1, rot, trans, table, verts, graph,
-                                               guesses)
+    dist, p1, p2, _, _, _, _, to_coal = gjk.pair_distances(
+        idx, 1, 1, rot, trans, table, verts, graph, guesses, np.zeros(1, np.int64), 1e-6)
     return dist[0], p1[0], p2[0], bool(to_coal[0])
 
 
@@ -49,7 +51,7 @@ def _point_distance(p, shape, pose):
 def test_separated_pairs_match_coal(panda, kind_a, kind_b):
     shapes = _shapes(panda)
     a, b = shapes[kind_a], shapes[kind_b]
-    rng = np.random.default_rng(abs(hash((kind_a, kind_b))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{kind_a}-{kind_b}".encode()))
     checked = flagged = 0
     for _ in range(40):
         ta = pin.SE3(pin.Quaternion(rng.normal(size=4)).normalized().matrix(),
@@ -68,8 +70,9 @@ def test_separated_pairs_match_coal(panda, kind_a, kind_b):
         assert abs(np.linalg.norm(p1 - p2) - d) <= 1e-9
         assert _point_distance(p1, a, ta) <= 1e-7
         assert _point_distance(p2, b, tb) <= 1e-7
-        # never above coal's estimate (both converge from above; coal stops within ~1e-6 m)
-        assert d <= ref + 1e-9, (d, ref)
+        # not above coal's estimate beyond the two tolerances (ours: a relative 1e-8 on the
+        # distance; coal: ~1e-6 m, and it may report a value a little below the distance)
+        assert d <= ref * (1.0 + 10 * gjk.TOLERANCE) + 1e-12, (d, ref)
         assert ref - d <= 1e-6 + 1e-5 * ref, (d, ref)
         checked += 1
     assert checked >= 10 and flagged <= 0.1 * (checked + flagged)
