@@ -122,7 +122,7 @@ class PlannerOptions:
     self_influence_distance: float = 0.02
     step_gain: float = 0.5
     max_step: float = 0.03
-    max_iterations: int = 3000
+    max_iterations: int = 8000
     joint_tolerance: float = 0.01
     position_tolerance: float = 0.005
     orientation_tolerance: float = 0.02
