@@ -338,13 +338,12 @@ class DistanceModel:
                                   self._guesses, self._rob_joint, _CONTACT_DISTANCE)
 
     def screen_segment(self, qa: np.ndarray, qb: np.ndarray, n: int, samples: np.ndarray,
-                       within: float) -> tuple[np.ndarray, np.ndarray] | None:
+                       within: float) -> np.ndarray | None:
         """The broad phase at samples ``k`` (of ``samples``) ``qa + (qb - qa) (k + 1) / n`` of a
         straight segment, in one compiled call: per sample, the number of candidate pairs
-        within ``within`` m and the lower bound of the robot-obstacle pairs left out. A sample
-        without candidates needs no coal call: its :meth:`contacts` ``(within)`` would be empty,
-        with that lower bound. None when the kinematics are not compiled (the caller checks
-        sample by sample).
+        within ``within`` m. A sample without candidates has no pair within ``within``
+        (:meth:`any_within` would say False without a coal call). None when the kinematics
+        are not compiled (the caller checks sample by sample).
         """
         kin = self.kinematics
         if not self.screening:
@@ -521,21 +520,19 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
 @njit(cache=True)
 def _count_candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit
                       ):  # pragma: no cover - compiled
-    """(number of pairs of :func:`_broad_phase` within ``limit`` (both kinds), its lower
-    bound) without building the pair list: the same bounds, for screening."""
-    k, _, lower, _ = _candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit, limit,
-                                 np.empty((3, 0), np.int64))
-    return k, lower
+    """Number of pairs of :func:`_broad_phase` within ``limit`` (both kinds), without building
+    the pair list: the same bounds, for screening."""
+    return _candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit, limit,
+                       np.empty((3, 0), np.int64))[0]
 
 
 @njit(cache=True)
 def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, rob_joint, rob,
                     obs, self_pairs, within):  # pragma: no cover - compiled
-    """Per sample of the segment: (candidate pairs of :func:`_broad_phase` within ``within``,
-    its lower bound), with the poses of :func:`~apf3d.kinematics._forward` (the same arithmetic
-    as :meth:`DistanceModel.update` at the same ``q``)."""
+    """Per sample of the segment: the number of candidate pairs of :func:`_broad_phase` within
+    ``within``, with the poses of :func:`~apf3d.kinematics._forward` (the same arithmetic as
+    :meth:`DistanceModel.update` at the same ``q``)."""
     count = np.zeros(samples.shape[0], np.int64)
-    lower = np.empty(samples.shape[0])
     poses = np.empty((parent.shape[0], 4, 4))
     jac = np.empty((6, qa.shape[0]))
     q = np.empty_like(qa)
@@ -544,8 +541,8 @@ def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, ro
         for i in range(qa.shape[0]):
             q[i] = qa[i] + (qb[i] - qa[i]) * t
         _forward(q, parent, kind, axis, index, placement, poses, jac)
-        count[j], lower[j] = _count_candidates(poses, rob_joint, rob, obs, self_pairs, within)
-    return count, lower
+        count[j] = _count_candidates(poses, rob_joint, rob, obs, self_pairs, within)
+    return count
 
 
 @njit(cache=True)

@@ -482,7 +482,7 @@ class PotentialField:
             if screened and j % SCREEN_BLOCK == 0:
                 block = dm.screen_segment(qa, qb, n, np.array(order[j:j + SCREEN_BLOCK]), within)
                 assert block is not None
-                count = block[0]
+                count = block
             if screened and count[j % SCREEN_BLOCK] == 0:
                 continue
             if t0 is not None and self.dynamic:

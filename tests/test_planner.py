@@ -188,3 +188,31 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
             assert plain.segment_is_free(qa, qb, 0.01, margin=margin) == free
             outcomes.append(free)
     assert any(outcomes) and not all(outcomes)
+
+
+@pytest.mark.parametrize("name", ["panda_table", "ur5_pole", "paper_fig7b"])
+def test_compiled_field_equals_the_term_by_term_field(name):
+    """The one-call field kernel of the common case gives the moment, potential, repulsion,
+    goal distance and clearance of the term-by-term path (the one escapes use), here forced by
+    a virtual obstacle too small and far to act."""
+    from apf3d.planner import PotentialField
+
+    scene = load_scene(SCENES / f"{name}.toml")
+    opts = PlannerOptions.from_mapping(scene.planner)
+    field = PotentialField(scene.robot, scene.obstacles, scene.goal, opts)
+    rng = np.random.default_rng(11)
+    robot = scene.robot
+    with_pairs = 0
+    for _ in range(40):
+        q = rng.uniform(robot.lower, robot.upper)
+        field.virtual_obstacles = []
+        fast, points = field.evaluate(q)
+        field.virtual_obstacles = [(np.full(robot.nq, 1e3), 1e-6, 1.0)]
+        slow = field.field_state(q, points, fast.contacts)
+        np.testing.assert_allclose(fast.moment, slow.moment, rtol=1e-12, atol=1e-12)
+        assert fast.potential == pytest.approx(slow.potential, rel=1e-12, abs=1e-15)
+        assert fast.repulsion == pytest.approx(slow.repulsion, rel=1e-12, abs=1e-15)
+        assert fast.goal_distance == pytest.approx(slow.goal_distance, rel=1e-14)
+        assert fast.clearance == slow.clearance
+        with_pairs += fast.contacts.pair.size > 0
+    assert with_pairs >= 5
