@@ -1,12 +1,12 @@
-"""Robot-obstacle and self distances of one planning step: the only module that talks to coal.
+"""Robot-obstacle and self distances of one planning step (the planner's only use of coal).
 
 The robot shapes (convex hulls or primitives; for the paper's control-point mode, one
 zero-radius sphere per control point) and the obstacles are plain coal shapes with reusable
 ``coal.Transform3s``; nothing goes into a pinocchio ``GeometryModel``, whose construction costs
 O(n^2) per added object and made scenes with thousands of obstacles take minutes to set up.
 
-One step is one compiled kinematics pass, one compiled broad phase and one coal call per pair
-that can matter:
+One step is one compiled kinematics pass, one compiled broad phase and one compiled narrow
+phase, with coal only for the pairs the compiled one leaves:
 
 1. :meth:`DistanceModel.update`: joint poses and joint Jacobians
    (:class:`~apf3d.kinematics.Kinematics`: compiled for chains of 1-DoF joints, pinocchio for any
@@ -16,7 +16,9 @@ that can matter:
    with a capsule around the link against the obstacle's bounding sphere (the larger of two lower
    bounds is one too); only pairs whose bound is inside the influence distance go on, and the
    smallest bound of the others is the clearance's lower bound;
-3. coal's exact nearest points of the pairs left.
+3. the nearest points of the pairs left: separated pairs through the compiled GJK of
+   :mod:`apf3d.gjk` (warm-started from each pair's last separation), pairs in contact or
+   penetrating, unsupported shapes and unconverged runs through coal (EPA for the depth).
 
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
 ``dD/dq = n^T J_p`` with ``n`` the unit vector from ``o`` to ``p`` and ``J_p`` the point Jacobian.
