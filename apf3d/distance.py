@@ -264,7 +264,7 @@ class DistanceModel:
         else:
             dist, p1, p2 = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
             todo = list(range(n))
-        results = self._coal_pairs(idx, n_env, used, world_rot, world_trans, todo, dist, p1, p2)
+        results = self._coal_pairs(idx, used, world_rot, world_trans, todo, dist, p1, p2)
         normal, joint, other_joint, is_self, touching = _finish(
             p1, p2, dist, idx, n_env, self._rob_joint, _CONTACT_DISTANCE)
         for i in touching.tolist():
@@ -275,29 +275,37 @@ class DistanceModel:
         return Contacts(distance=dist, point=p1, other=p2, normal=normal, joint=joint,
                         other_joint=other_joint, pair=idx[2], is_self=is_self, lower_bound=lower)
 
-    def _coal_pairs(self, idx: np.ndarray, n_env: int, used: np.ndarray, world_rot: np.ndarray,
+    def _coal_pairs(self, idx: np.ndarray, used: np.ndarray, world_rot: np.ndarray,
                     world_trans: np.ndarray, todo: list[int], dist: np.ndarray, p1: np.ndarray,
                     p2: np.ndarray) -> dict[int, coal.DistanceResult]:
         """Coal's distances and witness points of the candidate pairs ``todo`` (written into
         ``dist``, ``p1``, ``p2``); their results by candidate index."""
         if not todo:
             return {}
-        tfs = self._rob_tf
-        for g in used.tolist():
-            tfs[g].setTransform(world_rot[g], world_trans[g])
+        self._place_robot(used, world_rot, world_trans)
         while len(self._results) < len(todo):
             self._results.append(coal.DistanceResult())
-        req, functor = self._request, self._functor
         out = {}
         for res, i in zip(self._results, todo, strict=False):
-            a, b, pair = int(idx[0, i]), int(idx[1, i]), int(idx[2, i])
-            res.clear()
-            dist[i] = functor(pair, a, b)(tfs[a], self._obs_tf[b] if i < n_env else tfs[b],
-                                          req, res)
+            dist[i] = self._coal_distance(int(idx[0, i]), int(idx[1, i]), int(idx[2, i]), res)
             p1[i] = res.getNearestPoint1()
             p2[i] = res.getNearestPoint2()
             out[i] = res
         return out
+
+    def _place_robot(self, used: np.ndarray, world_rot: np.ndarray, world_trans: np.ndarray
+                     ) -> None:
+        """Set the coal transforms of the robot shapes ``used`` to their world poses."""
+        tfs = self._rob_tf
+        for g in used.tolist():
+            tfs[g].setTransform(world_rot[g], world_trans[g])
+
+    def _coal_distance(self, a: int, b: int, pair: int, res: coal.DistanceResult) -> float:
+        """Coal's distance of pair ``pair`` (robot shape ``a`` and obstacle or robot shape
+        ``b``), its result in ``res`` (cleared first); the robot shapes placed."""
+        res.clear()
+        other = self._obs_tf[b] if pair < self._n_env else self._rob_tf[b]
+        return self._functor(pair, a, b)(self._rob_tf[a], other, self._request, res)
 
     def _functor(self, pair: int, a: int, b: int) -> coal.ComputeDistance:
         """Coal's distance functor of pair ``pair`` (robot shape ``a`` and obstacle or robot shape
@@ -317,18 +325,13 @@ class DistanceModel:
         idx, n_env, _, used, world_rot, world_trans = self._broad(margin + 1e-9)
         if idx.shape[1] == 0:
             return False
-        tfs = self._rob_tf
-        for g in used.tolist():
-            tfs[g].setTransform(world_rot[g], world_trans[g])
+        self._place_robot(used, world_rot, world_trans)
         if not self._results:
             self._results.append(coal.DistanceResult())
-        res, req, functor = self._results[0], self._request, self._functor
-        for a, b, pair in zip(idx[0].tolist(), idx[1].tolist(), idx[2].tolist(), strict=True):
-            res.clear()
-            if functor(pair, a, b)(tfs[a], self._obs_tf[b] if pair < self._n_env else tfs[b],
-                                   req, res) <= margin:
-                return True
-        return False
+        res = self._results[0]
+        return any(self._coal_distance(a, b, pair, res) <= margin
+                   for a, b, pair in zip(idx[0].tolist(), idx[1].tolist(), idx[2].tolist(),
+                                         strict=True))
 
     def _compiled_pairs(self, idx: np.ndarray, n_env: int, world_rot: np.ndarray,
                         world_trans: np.ndarray) -> tuple[np.ndarray, ...]:
