@@ -161,8 +161,8 @@ def _check_writable(path: str | None) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from apf3d.planner import plan
-    from apf3d.scene import load_scene
+    from apf3d.planning.apf import plan
+    from apf3d.problems.scene import load_scene
 
     for out in (args.out, args.html, args.plot, args.trajectory):
         _check_writable(out)
@@ -186,7 +186,7 @@ def _plan(args: argparse.Namespace) -> int:
         sys.stderr.write(f"apf3d: no trajectory written to {args.trajectory}: "
                          "the plan did not succeed\n")
     elif args.trajectory:
-        from apf3d.postprocess import TrajectoryError, make_trajectory
+        from apf3d.trajectory.smoothing import TrajectoryError, make_trajectory
 
         try:
             trajectory = make_trajectory(scene.robot, scene, result, rate_hz=args.rate)
@@ -197,7 +197,7 @@ def _plan(args: argparse.Namespace) -> int:
             print(f"trajectory: {trajectory.duration:.3f} s at {args.rate:g} Hz "
                   f"-> {args.trajectory}")
     if args.html:
-        from apf3d.visualization import record_html
+        from apf3d.viz.replay import record_html
 
         replay, times = result, None
         if trajectory is not None:  # replay the executable motion in real time
@@ -208,7 +208,7 @@ def _plan(args: argparse.Namespace) -> int:
         record_html(replay, scene, args.html, visual=args.visual,
                     control_points=args.control_points, t=times)
     if args.plot:
-        from apf3d.plots import plot_result
+        from apf3d.viz.plots import plot_result
 
         plot_result(result, scene, args.plot)
     if args.trajectory and trajectory is None:
@@ -217,8 +217,8 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from apf3d import bench
     from apf3d.result import write_json_atomic
+    from apf3d.tools import bench
 
     _check_writable(args.out)
     planners = [p.strip() for p in args.planner.split(",") if p.strip()]
@@ -265,8 +265,8 @@ class _NullContext:
 
 
 def _profile(args: argparse.Namespace) -> int:
-    from apf3d.profile import format_profile, profile_step
     from apf3d.result import write_json_atomic
+    from apf3d.tools.step_profile import format_profile, profile_step
 
     _check_writable(args.out)
     rows = [profile_step(args.robot, n, samples=args.samples, control_points=args.control_points)
@@ -278,7 +278,7 @@ def _profile(args: argparse.Namespace) -> int:
 
 
 def _import_mbm(args: argparse.Namespace) -> int:
-    from apf3d.mbm_import import convert_mbm
+    from apf3d.problems.mbm_import import convert_mbm
 
     for path in convert_mbm(args.source, args.out_dir):
         print(path)
@@ -286,9 +286,9 @@ def _import_mbm(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from apf3d.scene import load_scene
-    from apf3d.validate import check_endpoints
-    from apf3d.visualization import show_scene
+    from apf3d.collision.validate import check_endpoints
+    from apf3d.problems.scene import load_scene
+    from apf3d.viz.replay import show_scene
 
     _check_writable(args.html)
     scene = load_scene(args.scene)
@@ -299,10 +299,10 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _figure(args: argparse.Namespace) -> int:
-    from apf3d import plots
-    from apf3d.planner import plan
-    from apf3d.plots import plot_planar_run
-    from apf3d.scene import load_scene
+    from apf3d.planning.apf import plan
+    from apf3d.problems.scene import load_scene
+    from apf3d.viz import plots
+    from apf3d.viz.plots import plot_planar_run
 
     _check_writable(args.out)
     if args.resolution < 4:
@@ -326,9 +326,9 @@ def _figure(args: argparse.Namespace) -> int:
 
 def _stress(args: argparse.Namespace) -> int:
     """Random scenes, planned and re-checked; exit 1 on any false success or crash."""
-    from apf3d import stress
-    from apf3d.bench import progress_bar
     from apf3d.result import write_json_atomic
+    from apf3d.tools import stress
+    from apf3d.tools.bench import progress_bar
 
     _check_writable(args.out)
     report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,

@@ -49,7 +49,7 @@ class Collision:
 
 @dataclass(frozen=True)
 class Validation:
-    """Outcome of :func:`apf3d.validate.validate_path`.
+    """Outcome of :func:`apf3d.collision.validate.validate_path`.
 
     Attributes:
         valid: True when no configuration on the densely interpolated path collides.
@@ -89,7 +89,7 @@ class PlanResult:
 
     Attributes:
         status: why the planner stopped.
-        success: goal reached AND the path passes :func:`apf3d.validate.validate_path`.
+        success: goal reached AND the path passes :func:`apf3d.collision.validate.validate_path`.
         path: (N, nq) configurations (rad); the first row is exactly the start, and for a joint
             goal the last row is exactly the goal once reached.
         clearance: (N,) minimum robot-obstacle distance (m) at each row (exact below the

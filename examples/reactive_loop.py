@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import apf3d
-from apf3d.reactive import ReactiveController, obstacles_at
+from apf3d.planning.reactive import ReactiveController, obstacles_at
 
 RATE_HZ = 100.0
 

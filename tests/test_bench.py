@@ -1,4 +1,4 @@
-"""Tests of apf3d.bench: tasks, running on an executor, summaries and the table."""
+"""Tests of apf3d.tools.bench: tasks, running on an executor, summaries and the table."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from apf3d import bench
 from apf3d.exceptions import Apf3dError
+from apf3d.tools import bench
 
 START = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 OBSTACLES = [

@@ -22,7 +22,7 @@ import pinocchio as pin
 import pytest
 
 from apf3d import load_scene, plan
-from apf3d import visualization as viz
+from apf3d.viz import replay as viz
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"

@@ -7,9 +7,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apf3d.distance import DistanceModel, point_jacobians, point_rows
-from apf3d.robot import PLANAR3_LINK_LENGTHS, PLANAR3_LINK_RADIUS
-from apf3d.scene import Obstacle
+from apf3d.collision.distance import DistanceModel, point_jacobians, point_rows
+from apf3d.problems.scene import Obstacle
+from apf3d.robots.robot import PLANAR3_LINK_LENGTHS, PLANAR3_LINK_RADIUS
 
 
 def _sphere(name, pos, r):

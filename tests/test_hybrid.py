@@ -6,7 +6,7 @@ import numpy as np
 from conftest import SCENES
 
 from apf3d import load_scene, validate_path
-from apf3d.hybrid import plan_hybrid
+from apf3d.planning.hybrid import plan_hybrid
 
 
 def test_falls_back_to_rrtconnect_and_stitches():

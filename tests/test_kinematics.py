@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apf3d.kinematics import Kinematics
+from apf3d.geometry.kinematics import Kinematics
 
 
 def _pinocchio(model: pin.Model, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Tests of apf3d.mbm_import: MotionBenchMaker MoveIt YAML -> problem-set/1 JSON."""
+"""Tests of apf3d.problems.mbm_import: MotionBenchMaker MoveIt YAML -> problem-set/1 JSON."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import tarfile
 import pytest
 
 from apf3d.exceptions import RobotNotFound, SceneError
-from apf3d.mbm_import import convert_mbm
+from apf3d.problems.mbm_import import convert_mbm
 
 pytest.importorskip("yaml")
 

@@ -90,8 +90,8 @@ def test_kernel_is_this_interpreter(kernel_env):
 def bench_rechecks_moving_scenes() -> bool:
     """False while ``bench.run_task`` re-validates a success without the row times (the
     notebook 05 benchmark of the shipped scenes then crashes on the moving-obstacle scenes)."""
-    from apf3d import bench
     from apf3d.exceptions import InvalidParameter
+    from apf3d.tools import bench
 
     try:
         bench.run_task(bench.Task(str(ROOT / "scenes" / "panda_thrown_ball.toml"), 0, "apf"))
@@ -105,7 +105,7 @@ def bench_rechecks_moving_scenes() -> bool:
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, kernel_env, monkeypatch, tmp_path):
     if path.name.startswith("05_"):  # exercise the BENCH.json reader too
-        from apf3d import bench
+        from apf3d.tools import bench
 
         if not bench_rechecks_moving_scenes():
             pytest.xfail("apf3d/bench.py run_task re-validates successes without t=result.t: "
@@ -123,7 +123,8 @@ def test_notebook_runs(path, kernel_env, monkeypatch, tmp_path):
             assert out.output_type != "error", f"{path.name}: {out.get('ename')}"
     if path.name.startswith("05_"):
         assert "planner apf, 1 problems" in outputs_text(executed)
-    # every notebook draws: the figures reach the notebook (apf3d.plots keeps the inline backend)
+    # every notebook draws: the figures reach the notebook (apf3d.viz.plots keeps the inline
+    # backend)
     images = sum("image/png" in out.get("data", {}) for cell in executed.cells
                  for out in cell.get("outputs", []))
     assert images > 0, f"{path.name}: no figure was displayed"

@@ -11,7 +11,7 @@ from conftest import SCENES
 import apf3d
 from apf3d import PlannerOptions, PlanStatus, load_scene, plan, validate_path
 from apf3d.exceptions import InvalidParameter
-from apf3d.scene import Goal, Obstacle, Scene
+from apf3d.problems.scene import Goal, Obstacle, Scene
 
 SCENE_FILES = sorted(SCENES.glob("*.toml"))
 
@@ -139,7 +139,7 @@ def test_bad_start_raises(panda):
 def test_records_of_a_joined_path_are_the_forward_field(name):
     """Rows of the reverse descent get the forward field's potential and goal distance without
     a distance query; they equal a full evaluation of every row (to rounding)."""
-    from apf3d.planner import PotentialField
+    from apf3d.planning.apf import PotentialField
 
     scene = load_scene(SCENES / f"{name}.toml")
     result = plan(scene)
@@ -161,8 +161,8 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
     """A straight segment is free exactly when no pair, at any of its samples, is within the
     margin: the screened, early-exit check against coal on every robot-obstacle and self pair;
     the same answer without the compiled screening."""
-    from apf3d.distance import DistanceModel
-    from apf3d.planner import PotentialField, segment_samples
+    from apf3d.collision.distance import DistanceModel
+    from apf3d.planning.apf import PotentialField, segment_samples
 
     scene = load_scene(SCENES / f"{name}.toml")
     opts = PlannerOptions.from_mapping(scene.planner)
@@ -195,7 +195,7 @@ def test_compiled_field_equals_the_term_by_term_field(name):
     """The one-call field kernel of the common case gives the moment, potential, repulsion,
     goal distance and clearance of the term-by-term path (the one escapes use), here forced by
     a virtual obstacle too small and far to act."""
-    from apf3d.planner import PotentialField
+    from apf3d.planning.apf import PotentialField
 
     scene = load_scene(SCENES / f"{name}.toml")
     opts = PlannerOptions.from_mapping(scene.planner)

@@ -1,4 +1,4 @@
-"""Tests of apf3d.plots: every figure is written as a real PNG, quickly (coarse grids)."""
+"""Tests of apf3d.viz.plots: every figure is written as a real PNG, quickly (coarse grids)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from conftest import SCENES
 
 from apf3d import PlanStatus, load_scene, plan, plots
 from apf3d.exceptions import InvalidParameter
-from apf3d.scene import Goal, Obstacle, Scene
+from apf3d.problems.scene import Goal, Obstacle, Scene
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -90,7 +90,7 @@ def test_cspace_map_marks_start_free(fig8, tmp_path):
     assert 0.5 < cmap.free_fraction < 1.0
     np.testing.assert_array_equal(cmap.q_fixed, scene.start)
     # an obstacle cell really collides
-    from apf3d.validate import CollisionChecker
+    from apf3d.collision.validate import CollisionChecker
 
     q = scene.start.copy()
 

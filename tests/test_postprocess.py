@@ -1,4 +1,5 @@
-"""Tests of apf3d.postprocess: simplify, smooth, make_trajectory and ``plan --trajectory``."""
+"""Tests of apf3d.trajectory.smoothing: simplify, smooth, make_trajectory and ``plan
+--trajectory``."""
 
 from __future__ import annotations
 
@@ -13,8 +14,10 @@ import pytest
 from conftest import ROOT, SCENES
 
 import apf3d
+from apf3d.collision.validate import validate_path
 from apf3d.exceptions import Apf3dError, InvalidParameter
-from apf3d.postprocess import (
+from apf3d.planning.rrtconnect import path_length
+from apf3d.trajectory.smoothing import (
     MovingObstacleRetimingError,
     TrajectoryError,
     _MarginChecker,
@@ -22,9 +25,7 @@ from apf3d.postprocess import (
     simplify,
     smooth,
 )
-from apf3d.sampling import path_length
-from apf3d.trajectory import DEFAULT_ACCELERATION_LIMITS
-from apf3d.validate import validate_path
+from apf3d.trajectory.timing import DEFAULT_ACCELERATION_LIMITS
 
 pytest.importorskip("toppra")
 
@@ -144,14 +145,14 @@ def test_smooth_rounds_corners_and_stays_valid(planned, simplified):
 
 
 def test_fallback_is_logged_and_invalid_paths_raise(planned, monkeypatch, caplog):
-    import apf3d.postprocess as pp
+    import apf3d.trajectory.smoothing as pp
 
     scene, result = planned["panda_gap"]
     straight = np.linspace(scene.start, scene.goal.q, 5)
     assert not validate_path(scene.robot, scene, straight).valid  # through the gap's walls
     # a smoothing that returns a colliding path: make_trajectory must fall back
     monkeypatch.setattr(pp, "_smooth", lambda *a, **k: straight)
-    with caplog.at_level(logging.INFO, logger="apf3d.postprocess"):
+    with caplog.at_level(logging.INFO, logger="apf3d.trajectory.smoothing"):
         traj = make_trajectory(scene.robot, scene, result)
     # to the simplified path, or to its 5 mm margin variant when that one's timing collides
     assert "fell back to the simplified" in caplog.text

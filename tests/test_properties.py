@@ -46,8 +46,8 @@ import apf3d
 from apf3d import PlannerOptions, plan, validate_path
 from apf3d.cli import main
 from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError, StartInCollision
-from apf3d.scene import Goal, Obstacle, Scene, load_scene, scene_from_dict
-from apf3d.stress import to_toml
+from apf3d.problems.scene import Goal, Obstacle, Scene, load_scene, scene_from_dict
+from apf3d.tools.stress import to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 PER_EXAMPLE_S = 20.0  # hard alarm: a hang fails the example instead of blocking the suite
@@ -472,7 +472,7 @@ def test_start_and_goal_outside_limits_or_in_collision(scene_dir: Path, start: l
     """Out of limits: SceneError at load naming start[i]/goal.q[i]; in collision:
     StartInCollision naming the file, the key, the link and the obstacle, exactly when the
     exact collision checker says the configuration collides."""
-    from apf3d.validate import CollisionChecker
+    from apf3d.collision.validate import CollisionChecker
 
     data = planar_scene()
     data["obstacles"].append({"name": "wall", "type": "box", "position": [0.9, 0.9, 0.0],
@@ -761,7 +761,7 @@ def test_results_are_written_atomically(tmp_path: Path, monkeypatch: pytest.Monk
                                         planar: Scene, target: str) -> None:
     """A write that fails midway leaves the old file intact and no temporary file."""
     from apf3d import result as result_mod
-    from apf3d import visualization
+    from apf3d.viz import replay as visualization
 
     result = plan(planar, {"max_iterations": 10})
     out = tmp_path / f"R.{target}"
@@ -838,7 +838,7 @@ def test_no_pickle_anywhere() -> None:
 
 
 def test_names_in_html_are_escaped(tmp_path: Path) -> None:
-    from apf3d.visualization import record_html, show_scene
+    from apf3d.viz.replay import record_html, show_scene
 
     evil = "<script>alert(1)</script>"
     data = planar_scene()
@@ -936,7 +936,7 @@ def test_lying_ply_header_does_not_hang(tmp_path: Path) -> None:
     data["obstacles"].append({"name": "m", "type": "mesh", "file": "m.ply",
                               "position": [0.0, -2.2, 0.0]})
     path = write_scene(tmp_path, data)
-    code = "import sys; from apf3d.scene import load_scene\ntry: load_scene(sys.argv[1])\n" \
+    code = "import sys; from apf3d import load_scene\ntry: load_scene(sys.argv[1])\n" \
            "except Exception: pass\n"
     try:
         subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
@@ -1105,7 +1105,7 @@ def test_honest_mesh_headers_load(tmp_path: Path, name: str, content: bytes | st
 
 def test_flat_mesh_hull_is_thickened(tmp_path: Path) -> None:
     """A single quad (a wall) loads; its convex hull is a thin slab, not a qhull crash."""
-    from apf3d import meshes
+    from apf3d.geometry import meshes
 
     path = _mesh_scene(tmp_path, "wall.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"
                        "f 1 2 3\nf 2 4 3\n", scale=[2.0, 2.0, 2.0])
@@ -1174,7 +1174,7 @@ def test_obstacles_beyond_the_scene_bounds_in_python(planar: Scene) -> None:
 
 
 def test_a_long_run_keeps_moving_obstacles_in_range() -> None:
-    from apf3d.scene import FAR_AWAY
+    from apf3d.problems.scene import FAR_AWAY
 
     obs = Obstacle(name="o", type="sphere", position=np.zeros(3), radius=0.1,
                    velocity=np.array([1e3, -1e3, 0.0]))

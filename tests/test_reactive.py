@@ -7,7 +7,7 @@ import pytest
 from conftest import SCENES
 
 from apf3d import InvalidParameter, load_scene
-from apf3d.reactive import ReactiveController, obstacles_at
+from apf3d.planning.reactive import ReactiveController, obstacles_at
 
 
 def _run(scene, rate_hz=100.0, steps=400):

@@ -23,10 +23,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import apf3d
-from apf3d import stress
 from apf3d.cli import main
+from apf3d.problems.scene import load_scene
 from apf3d.result import write_json_atomic
-from apf3d.scene import load_scene
+from apf3d.tools import stress
 
 SHIPPED = ["paper_fig6", "panda_table", "ur5_pole", "panda_thrown_ball"]  # the last one moves
 STRESS_CASES = [0, 1, 2, 6]  # seed 11 planar3: solved, position goal, escapes (solved or not)
@@ -98,7 +98,7 @@ def test_a_fresh_robot_gives_the_same_path(problems: list[Path],
 _DIGESTS = """
 import json, sys
 import apf3d
-from apf3d.stress import path_digest
+from apf3d.tools.stress import path_digest
 print(json.dumps({p: path_digest(apf3d.plan(apf3d.load_scene(p)).path) for p in sys.argv[1:]}))
 """
 
@@ -136,7 +136,7 @@ coal.distance(coal.Box(0.02, 0.02, 0.05), coal.Transform3s(np.eye(3), np.zeros(3
 def test_what_a_process_computed_before_does_not_change_a_path(problems: list[Path]) -> None:
     """A coal box-box query before apf3d is imported (it switched coal's later box-box results,
     which changed paths by ~1e-13 rad) leaves the paths as a fresh process plans them:
-    ``apf3d.distance`` makes that switch at import."""
+    ``apf3d.collision.distance`` makes that switch at import."""
     assert _fresh_digests(problems, "17", _BOX_QUERY) == _fresh_digests(problems, "17")
 
 
@@ -202,7 +202,7 @@ def test_stress_one_and_two_workers_agree() -> None:
     assert [[c[k] for k in keys] for c in one["cases"]] == [[c[k] for k in keys]
                                                             for c in two["cases"]]
     scene = stress.random_scene("planar3", 2, 5)
-    api = apf3d.plan(apf3d.scene.scene_from_dict(scene), {"max_iterations": 100})
+    api = apf3d.plan(apf3d.problems.scene.scene_from_dict(scene), {"max_iterations": 100})
     assert one["cases"][5]["path_sha256"] == stress.path_digest(api.path)
 
 

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from apf3d import FrameNotFound, InvalidParameter, Robot, RobotNotFound
-from apf3d.robot import find_example_robot_data
+from apf3d.robots.robot import find_example_robot_data
 
 
 def test_panda_is_reduced_to_seven_joints(panda):

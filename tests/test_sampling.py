@@ -12,8 +12,9 @@ import pytest
 pytest.importorskip("ompl")
 
 from apf3d import PlanStatus, load_scene, validate_path  # noqa: E402
+from apf3d.collision.validate import CollisionChecker  # noqa: E402
 from apf3d.exceptions import InvalidParameter  # noqa: E402
-from apf3d.sampling import (  # noqa: E402
+from apf3d.planning.rrtconnect import (  # noqa: E402
     _bisection_order,
     path_length,
     plan_rrtconnect,
@@ -21,8 +22,7 @@ from apf3d.sampling import (  # noqa: E402
     shortcut,
     subdivide,
 )
-from apf3d.scene import Goal, Obstacle  # noqa: E402
-from apf3d.validate import CollisionChecker  # noqa: E402
+from apf3d.problems.scene import Goal, Obstacle  # noqa: E402
 
 SCENES = Path(__file__).parent.parent / "scenes"
 

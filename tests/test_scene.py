@@ -1,7 +1,8 @@
-"""Tests of apf3d.scene: TOML scenes, scene_from_dict and problem-set/1 JSON files.
+"""Tests of apf3d.problems.scene: TOML scenes, scene_from_dict and problem-set/1 JSON files.
 
 Every error path of the strict validation must raise SceneError naming the file, the key and
-the reason. Robots come from apf3d.scene's internal cache, so each is loaded once per session.
+the reason. Robots come from apf3d.problems.scene's internal cache, so each is loaded once per
+session.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 import pytest
 
 from apf3d.exceptions import Apf3dError, SceneError
-from apf3d.scene import (
+from apf3d.problems.scene import (
     OBSTACLE_TYPES,
     load_any,
     load_problem_entry,

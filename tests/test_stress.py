@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 import apf3d
-from apf3d import stress
 from apf3d.cli import main
-from apf3d.planner import PlannerOptions
-from apf3d.scene import load_scene, scene_from_dict
-from apf3d.validate import CollisionChecker
+from apf3d.collision.validate import CollisionChecker
+from apf3d.planning.apf import PlannerOptions
+from apf3d.problems.scene import load_scene, scene_from_dict
+from apf3d.tools import stress
 
 FAST = {"max_iterations": 150}  # as many solved as with 300 here, in half the time
 
@@ -170,7 +170,7 @@ def test_run_case_reports_invalid_and_crashes(monkeypatch: pytest.MonkeyPatch) -
     def boom(*args: Any, **kwargs: Any) -> None:
         raise RuntimeError("library bug")
 
-    monkeypatch.setattr(apf3d.planner, "plan", boom)
+    monkeypatch.setattr(apf3d.planning.apf, "plan", boom)
     case = stress.run_case(scene)
     assert case["status"] == "CRASH" and case["error"] == "RuntimeError: library bug"
     report = {"robot": "planar3", "seed": 1, "summary": stress.summarize([{**case, "index": 0}]),

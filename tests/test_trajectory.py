@@ -1,4 +1,4 @@
-"""Tests of apf3d.trajectory: TOPP-RA time parameterization and the exports."""
+"""Tests of apf3d.trajectory.timing: TOPP-RA time parameterization and the exports."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
-from apf3d.trajectory import (
+from apf3d.trajectory.timing import (
     DEFAULT_ACCELERATION_LIMITS,
     LIMIT_SAFETY_FACTOR,
     Trajectory,

@@ -1,4 +1,5 @@
-"""Tests of apf3d.validate: dense path validation and start/goal collision checks (Panda)."""
+"""Tests of apf3d.collision.validate: dense path validation and start/goal collision checks
+(Panda)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from apf3d.collision.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
 from apf3d.exceptions import DimensionMismatch, InvalidParameter, SceneError, StartInCollision
-from apf3d.planner import plan
+from apf3d.planning.apf import plan
+from apf3d.problems.scene import Obstacle, Scene, load_scene, scene_from_dict
 from apf3d.result import Collision, Validation
-from apf3d.scene import Obstacle, Scene, load_scene, scene_from_dict
-from apf3d.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
 
 READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # hand at about (0.31, 0, 0.49)
 
@@ -224,8 +225,8 @@ def test_broad_phase_agrees_with_every_pair(panda):
     GeometryModel holding the robot and the obstacles, and names a colliding pair."""
     import pinocchio as pin
 
-    from apf3d.scene import Obstacle
-    from apf3d.validate import CollisionChecker
+    from apf3d.collision.validate import CollisionChecker
+    from apf3d.problems.scene import Obstacle
 
     rng = np.random.default_rng(2)
     obstacles = [Obstacle(name=f"b{i}", type="box", position=p,

@@ -1,4 +1,4 @@
-"""Tests of apf3d.visualization: static HTML replays (no server) and LiveViewer set-up."""
+"""Tests of apf3d.viz.replay: static HTML replays (no server) and LiveViewer set-up."""
 
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ import umsgpack
 from conftest import SCENES
 
 from apf3d import load_scene, plan
-from apf3d import visualization as viz
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+from apf3d.viz import replay as viz
 
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
 ROBOTS = SHARE / "example-robot-data" / "robots"

@@ -36,8 +36,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from apf3d.exceptions import InvalidParameter
-
-ESCAPE_STRATEGIES = ("virtual_target", "virtual_obstacle", "random_walk")
+from apf3d.options import ESCAPE_STRATEGIES
 
 
 class Field(Protocol):

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import Apf3dError, InvalidParameter
+from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult
-from apf3d.scene import Scene
 
 #: Cell values of :class:`CSpaceMap.grid`.
 FREE, OBSTACLE, SELF_COLLISION = 0, 1, 2
@@ -277,7 +277,7 @@ def cspace_map(scene: Scene, joints: Sequence[int] = (0, 1), resolution: int = 1
         self_collision: also mark self-collisions.
         t: time (s) at which moving obstacles are placed.
     """
-    from apf3d.validate import CollisionChecker
+    from apf3d.collision.validate import CollisionChecker
 
     j0, j1 = (int(j) for j in joints)
     nq = scene.robot.nq
@@ -479,10 +479,10 @@ def potential_grid(scene: Scene, resolution: int = 80,
     """The potentials of one point over the plane ``z = goal z`` (the paper's Fig. 3 and 4).
 
     The point is attracted to the goal (the end effector's goal position for joint goals) with
-    :func:`apf3d.fields.attractive` and repelled by every obstacle that crosses the plane with
-    :func:`apf3d.fields.repulsive`, the obstacles being their outlines in the plane (circles
-    for spheres, cylinders and capsules; rectangles for boxes; meshes are left out). Gains come
-    from the scene's planner options unless given.
+    :func:`apf3d.planning.fields.attractive` and repelled by every obstacle that crosses the plane
+    with :func:`apf3d.planning.fields.repulsive`, the obstacles being their outlines in the plane
+    (circles for spheres, cylinders and capsules; rectangles for boxes; meshes are left out). Gains
+    come from the scene's planner options unless given.
 
     Args:
         scene: the scene.
@@ -492,8 +492,8 @@ def potential_grid(scene: Scene, resolution: int = 80,
         repulsive_gain: K_rep, default the scene's.
         t: time (s) at which moving obstacles are placed.
     """
-    from apf3d import fields
-    from apf3d.planner import PlannerOptions
+    from apf3d.planning import fields
+    from apf3d.planning.apf import PlannerOptions
 
     if int(resolution) < 2:
         raise InvalidParameter(f"resolution must be at least 2, got {resolution}")

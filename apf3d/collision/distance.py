@@ -9,7 +9,8 @@ One step is one compiled kinematics pass, one compiled broad phase and one compi
 phase, with coal only for the pairs the compiled one leaves:
 
 1. :meth:`DistanceModel.update`: joint poses and joint Jacobians
-   (:class:`~apf3d.kinematics.Kinematics`: compiled for chains of 1-DoF joints, pinocchio for any
+   (:class:`~apf3d.geometry.kinematics.Kinematics`: compiled for chains of 1-DoF joints, pinocchio
+   for any
    other model);
 2. the broad phase (:func:`_broad_phase`, compiled with numba): every robot shape's bounding
    sphere against every obstacle's oriented box grown by a radius; a pair that passes is refined
@@ -17,7 +18,7 @@ phase, with coal only for the pairs the compiled one leaves:
    bounds is one too); only pairs whose bound is inside the influence distance go on, and the
    smallest bound of the others is the clearance's lower bound;
 3. the nearest points of the pairs left: separated pairs through the compiled GJK of
-   :mod:`apf3d.gjk` (warm-started from each pair's last separation), pairs in contact or
+   :mod:`apf3d.geometry.gjk` (warm-started from each pair's last separation), pairs in contact or
    penetrating, unsupported shapes and unconverged runs through coal (EPA for the depth).
 
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
@@ -37,12 +38,11 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from apf3d import gjk
-from apf3d.kinematics import Kinematics, _forward
-from apf3d.robot import Robot
-from apf3d.scene import Obstacle
-
-CONTROL_POINT_MODES = ("nearest", "paper")
+from apf3d.geometry import gjk
+from apf3d.geometry.kinematics import Kinematics, _forward
+from apf3d.options import CONTROL_POINT_MODES
+from apf3d.problems.scene import Obstacle
+from apf3d.robots.robot import Robot
 
 
 def _settle_coal() -> None:
@@ -144,7 +144,7 @@ class DistanceModel:
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self._functors: dict[int, coal.ComputeDistance] = {}
-        #: separated pairs go through the compiled GJK (:mod:`apf3d.gjk`), the others (and
+        #: separated pairs go through the compiled GJK (:mod:`apf3d.geometry.gjk`), the others (and
         #: every pair when False) through coal
         self.compiled_pairs = True
         self.support = _support_mask(robot.model)
@@ -190,7 +190,7 @@ class DistanceModel:
         #: per obstacle, in the world: rotation (0:9, row major), bound centre (9:12), bound half
         #: extents (12:15) and radius (15), bounding-sphere radius around the centre (16)
         n_s = len(self._rob_shapes)
-        #: :func:`apf3d.gjk.pack` of the robot shapes, then the obstacles
+        #: :func:`apf3d.geometry.gjk.pack` of the robot shapes, then the obstacles
         self._gjk = gjk.pack([self._rob_table, gjk.shape_table(self._obs_shapes)])
         #: world poses of the robot shapes (set per step), then of the obstacles
         self._pose_rot = np.zeros((n_s + n, 3, 3))
@@ -226,7 +226,9 @@ class DistanceModel:
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
-        """Joint poses and joint Jacobians at ``q`` (:class:`~apf3d.kinematics.Kinematics`)."""
+        """Joint poses and joint Jacobians at ``q``
+        (:class:`~apf3d.geometry.kinematics.Kinematics`).
+        """
         self.kinematics.update(q)
 
     def contacts(self, within: float | None = None) -> Contacts:
@@ -335,7 +337,7 @@ class DistanceModel:
 
     def _compiled_pairs(self, idx: np.ndarray, n_env: int, world_rot: np.ndarray,
                         world_trans: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:func:`apf3d.gjk.pair_distances` of the candidate pairs ``idx``."""
+        """:func:`apf3d.geometry.gjk.pair_distances` of the candidate pairs ``idx``."""
         n_s = len(self._rob_shapes)
         self._pose_rot[:n_s] = world_rot
         self._pose_trans[:n_s] = world_trans
@@ -397,8 +399,8 @@ _ROBOT_ROWS: dict[int, np.ndarray] = {}
 
 def _robot_table(robot: Robot, mode: str, shapes: list[coal.CollisionGeometry]
                  ) -> tuple[np.ndarray, ...]:
-    """:func:`apf3d.gjk.shape_table` of the robot's shapes, computed once per robot (reading a
-    hull's edge graph through the bindings costs ~5 ms for the Panda)."""
+    """:func:`apf3d.geometry.gjk.shape_table` of the robot's shapes, computed once per robot
+    (reading a hull's edge graph through the bindings costs ~5 ms for the Panda)."""
     if mode != "nearest":
         return gjk.shape_table(shapes)
     cached = _ROBOT_TABLES.get(id(robot))
@@ -535,8 +537,8 @@ def _count_candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit
 def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, rob_joint, rob,
                     obs, self_pairs, within):  # pragma: no cover - compiled
     """Per sample of the segment: the number of candidate pairs of :func:`_broad_phase` within
-    ``within``, with the poses of :func:`~apf3d.kinematics._forward` (the same arithmetic as
-    :meth:`DistanceModel.update` at the same ``q``)."""
+    ``within``, with the poses of :func:`~apf3d.geometry.kinematics._forward` (the same arithmetic
+    as :meth:`DistanceModel.update` at the same ``q``)."""
     count = np.zeros(samples.shape[0], np.int64)
     poses = np.empty((parent.shape[0], 4, 4))
     jac = np.empty((6, qa.shape[0]))

@@ -914,7 +914,7 @@ class LiveViewer:
 
     def server_command(self) -> list[str]:
         """The command line :meth:`start` runs (no server is started by calling this)."""
-        code = "from apf3d.visualization import _serve_main; _serve_main()"
+        code = "from apf3d.viz.replay import _serve_main; _serve_main()"
         return [sys.executable, "-u", "-c", code, self.host, str(self.port or "")]
 
     def start(self) -> LiveViewer:
@@ -1059,7 +1059,7 @@ def _control_segments(scene: Any, path: np.ndarray, influence: float,
                       times: np.ndarray | None = None) -> list[list[ControlSegment]]:
     """Per row, the nearest-point segments inside the influence distance (moving obstacles
     placed at the row's time)."""
-    from apf3d.distance import DistanceModel
+    from apf3d.collision.distance import DistanceModel
 
     dm = DistanceModel(scene.robot, scene.obstacles, influence_distance=influence,
                        self_influence_distance=0.0)

@@ -4,7 +4,7 @@ A :class:`Robot` is immutable once built. It owns
 
 * ``model``: the (reduced) pinocchio model that is planned (locked joints removed),
 * ``collision_model``: the exact collision geometry (meshes as given by the URDF), used by
-  :func:`apf3d.validate.validate_path`,
+  :func:`apf3d.collision.validate.validate_path`,
 * ``distance_shapes``: one convex shape per collision object (convex hull of a mesh, or the
   primitive itself), used by the planner's distance queries,
 * ``self_pairs``: robot-robot geometry pairs that may collide (SRDF ``disable_collisions`` removed),
@@ -33,8 +33,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from apf3d import meshes
 from apf3d.exceptions import FrameNotFound, InvalidParameter, RobotNotFound
+from apf3d.geometry import meshes
 
 logger = logging.getLogger(__name__)
 

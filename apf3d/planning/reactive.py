@@ -6,7 +6,7 @@ joint velocity command at a fixed rate.
         dq = controller.step(q, obstacles_now)   # rad/s, within the URDF velocity limits
         q = robot_driver.send_velocity(dq)       # your robot
 
-Each call is one APF iteration of :class:`~apf3d.planner.PotentialField` (kinematics, nearest
+Each call is one APF iteration of :class:`~apf3d.planning.apf.PotentialField` (kinematics, nearest
 points, fields, ``M = sum J^T F``): the bounded joint step is turned into a velocity over one
 period and scaled down, as a whole, so that no joint exceeds its velocity limit (the direction is
 kept). Obstacles may move between calls: pass their current poses each step (the same obstacles,
@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import InvalidParameter
-from apf3d.planner import PlannerOptions, PotentialField
-from apf3d.robot import Robot
-from apf3d.scene import Goal, Obstacle
+from apf3d.planning.apf import PlannerOptions, PotentialField
+from apf3d.problems.scene import Goal, Obstacle
+from apf3d.robots.robot import Robot
 
 
 class ReactiveController:

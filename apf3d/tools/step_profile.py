@@ -17,9 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import InvalidParameter
-from apf3d.planner import PlannerOptions, PotentialField
-from apf3d.robot import Robot
-from apf3d.scene import Goal, Obstacle
+from apf3d.planning.apf import PlannerOptions, PotentialField
+from apf3d.problems.scene import Goal, Obstacle
+from apf3d.robots.robot import Robot
 
 
 def random_spheres(n: int, seed: int = 0, radius: float = 0.05) -> list[Obstacle]:

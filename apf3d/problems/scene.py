@@ -4,7 +4,7 @@ Files are validated strictly: every error is a :class:`~apf3d.exceptions.SceneEr
 file, the key and the reason (unknown keys, wrong types or lengths, non-finite numbers,
 non-positive sizes, zero quaternions, unknown robots or obstacle types, missing mesh files, start
 or goal outside the joint limits). Whether the start or goal collides is checked by
-:func:`apf3d.validate.check_endpoints`, which needs the collision geometry.
+:func:`apf3d.collision.validate.check_endpoints`, which needs the collision geometry.
 """
 
 from __future__ import annotations
@@ -23,9 +23,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from apf3d import meshes
 from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError
-from apf3d.robot import EXAMPLE_ROBOTS, Robot
+from apf3d.geometry import meshes
+from apf3d.options import PlannerOptions
+from apf3d.robots.robot import EXAMPLE_ROBOTS, Robot
 
 OBSTACLE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
 _SIZE_KEYS = {
@@ -519,7 +520,7 @@ def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
     within :data:`MAX_SPEED` m/s and :data:`MAX_ANGULAR_SPEED` rad/s, sizes within
     [:data:`MIN_SIZE`, :data:`MAX_SIZE`] m: an arm is not planned among obstacles light years
     away or smaller than a micron, and coal's bounding volumes break down there. Used by the
-    scene loader and by :func:`apf3d.planner.plan` for scenes built in Python.
+    scene loader and by :func:`apf3d.planning.apf.plan` for scenes built in Python.
     """
     def vectors(name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
         value = getattr(obs, name)
@@ -583,7 +584,8 @@ def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]
 
 def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
     """The mesh file and scale, checked so that neither assimp nor qhull sees a file they hang
-    or crash on (see :mod:`apf3d.meshes`): header counts that fit in the file, a sane scale,
+    or crash on (see :mod:`apf3d.geometry.meshes`): header counts that fit in the file, a sane
+    scale,
     finite vertices within reach that span a surface (flat meshes are fine: their hull is
     thickened)."""
     path = _resolve(ctx, item["file"], f"{key}.file")
@@ -638,8 +640,6 @@ def _planner_table(ctx: _Ctx, value: Any, key: str) -> dict[str, Any]:
     """The [planner] overrides, checked against PlannerOptions now (file, key, reason)."""
     if not isinstance(value, Mapping):
         raise ctx.error(key, f"must be a table of planner options, got {value!r}")
-    from apf3d.planner import PlannerOptions  # the planner sits above the scene
-
     try:
         PlannerOptions.from_mapping(value)
     except Apf3dError as exc:

@@ -18,7 +18,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from apf3d.exceptions import Apf3dError
-from apf3d.scene import load_any
+from apf3d.problems.scene import load_any
 
 PLANNERS = ("apf", "hybrid", "rrtconnect")
 
@@ -61,8 +61,8 @@ def _count_problems(path: Path) -> int:
 
 def run_task(task: Task) -> dict[str, Any]:
     """Run one problem; invalid input is reported as status ``INVALID``, never raised."""
-    from apf3d.scene import load_problem_entry
-    from apf3d.validate import validate_path
+    from apf3d.collision.validate import validate_path
+    from apf3d.problems.scene import load_problem_entry
 
     try:
         scene = load_problem_entry(task.file, task.index)
@@ -91,17 +91,17 @@ def run_task(task: Task) -> dict[str, Any]:
 
 
 def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
-    from apf3d.planner import plan
+    from apf3d.planning.apf import plan
 
     if planner == "apf":
         return plan(scene, options or None)
     if planner == "hybrid":
-        from apf3d.hybrid import plan_hybrid
+        from apf3d.planning.hybrid import plan_hybrid
 
         return plan_hybrid(scene, options or None)
     if planner == "rrtconnect":
-        from apf3d.hybrid import SAMPLING_RESOLUTION
-        from apf3d.sampling import plan_rrtconnect
+        from apf3d.planning.hybrid import SAMPLING_RESOLUTION
+        from apf3d.planning.rrtconnect import plan_rrtconnect
 
         return plan_rrtconnect(scene, seed=int(options.get("seed", 0)),
                                resolution=SAMPLING_RESOLUTION)

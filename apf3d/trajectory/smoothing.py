@@ -1,19 +1,19 @@
 """Executable motions from planned paths: simplify, smooth, time-parameterize, re-validate.
 
 A planned path (the APF's hundreds of small steps, or an RRT's few long edges) is geometry
-only. :func:`make_trajectory` turns it into a :class:`~apf3d.trajectory.Trajectory` a robot
+only. :func:`make_trajectory` turns it into a :class:`~apf3d.trajectory.timing.Trajectory` a robot
 can execute:
 
-1. :func:`simplify`: :func:`apf3d.sampling.shortcut` (random shortcuts, then waypoint
+1. :func:`simplify`: :func:`apf3d.planning.rrtconnect.shortcut` (random shortcuts, then waypoint
    reduction, exact collision checks), repeated on the re-subdivided result while it keeps
    getting shorter; optionally a clearance margin on the planner's distance model.
 2. :func:`smooth`: every corner of the simplified polyline is rounded by a quadratic Bezier arc
    (tangent to both segments); each arc is checked on the exact geometry (the configurations
-   :func:`apf3d.validate.validate_path` checks) and shrunk, then dropped, where it collides.
-3. :func:`apf3d.trajectory.time_parameterize` (TOPP-RA, URDF velocity limits,
-   :data:`apf3d.trajectory.DEFAULT_ACCELERATION_LIMITS`).
+   :func:`apf3d.validate_path` checks) and shrunk, then dropped, where it collides.
+3. :func:`apf3d.trajectory.timing.time_parameterize` (TOPP-RA, URDF velocity limits,
+   :data:`apf3d.trajectory.timing.DEFAULT_ACCELERATION_LIMITS`).
 4. The trajectory is sampled at ``rate_hz`` and the samples are re-validated with
-   :func:`apf3d.validate.validate_path` (densely interpolated between samples). When that
+   :func:`apf3d.validate_path` (densely interpolated between samples). When that
    fails, the next candidate is timed: smoothed -> simplified -> smoothed and simplified
    again keeping a :data:`FALLBACK_CLEARANCE` margin on the new segments -> the raw path (a
    warning names the stage used and why the others failed). Shortcuts end where they touch an
@@ -32,7 +32,7 @@ arm faster than the URDF velocity and acceleration limits allow (``panda_thrown_
 on the planner clock, 1.49 s time-optimal at the full limits), and slowing down
 (``velocity_scale``) only moves the arm later into the ball.
 
-Run ``python -m apf3d.postprocess FILE.json [...] --every 5`` to compare the processed APF
+Run ``python -m apf3d.trajectory.smoothing FILE.json [...] --every 5`` to compare the processed APF
 paths with RRTConnect + shortcut on problem-set/1 files (see ``docs/trajectories.md``).
 """
 
@@ -49,19 +49,25 @@ from typing import Any
 
 import numpy as np
 
+from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
 from apf3d.exceptions import Apf3dError, DimensionMismatch, InvalidParameter
+from apf3d.planning.rrtconnect import (
+    SUBDIVIDE_STEP,
+    path_length,
+    segment_is_free,
+    shortcut,
+    subdivide,
+)
+from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import PlanResult
-from apf3d.robot import Robot
-from apf3d.sampling import SUBDIVIDE_STEP, path_length, segment_is_free, shortcut, subdivide
-from apf3d.scene import Obstacle, Scene
-from apf3d.trajectory import (
+from apf3d.robots.robot import Robot
+from apf3d.trajectory.timing import (
     DEFAULT_ACCELERATION_LIMITS,
     DEFAULT_MAX_DEVIATION,
     TimeParameterizationError,
     Trajectory,
     time_parameterize,
 )
-from apf3d.validate import RESOLUTION, CollisionChecker, validate_path
 
 __all__ = [
     "DEFAULT_CORNER_RADIUS",
@@ -160,15 +166,15 @@ def _check_nonnegative(name: str, value: Any) -> float:
 class _MarginChecker(CollisionChecker):
     """Exact collision checks, plus a planner-geometry clearance margin on new segments.
 
-    :func:`apf3d.sampling.segment_is_free` asks :meth:`first_collision` about every
+    :func:`apf3d.planning.rrtconnect.segment_is_free` asks :meth:`first_collision` about every
     configuration of a candidate segment; here a configuration also "collides" when the
-    planner's distance model (:class:`apf3d.distance.DistanceModel`, convex link geometry)
+    planner's distance model (:class:`apf3d.collision.distance.DistanceModel`, convex link geometry)
     puts it closer than ``margin`` to an obstacle. :meth:`check_path` (shortcut's final check
     of its output, which keeps input segments that may be closer) uses the exact check only.
     """
 
     def __init__(self, robot: Robot, obstacles: tuple[Obstacle, ...], margin: float) -> None:
-        from apf3d.distance import DistanceModel
+        from apf3d.collision.distance import DistanceModel
 
         super().__init__(robot, obstacles)
         self.margin = float(margin)
@@ -220,9 +226,10 @@ def simplify(
     rounds: int = SIMPLIFY_ROUNDS,
     resolution: float = RESOLUTION,
 ) -> np.ndarray:
-    """Shorten a collision-free path with :func:`apf3d.sampling.shortcut`.
+    """Shorten a collision-free path with :func:`apf3d.planning.rrtconnect.shortcut`.
 
-    Each round subdivides the current path (:data:`apf3d.sampling.SUBDIVIDE_STEP`, so that
+    Each round subdivides the current path (:data:`apf3d.planning.rrtconnect.SUBDIVIDE_STEP`, so
+    that
     shortcuts can start and end inside long segments) and shortcuts it with seed
     ``seed + round``; rounds stop after ``rounds`` or when one shortens the path by less than
     :data:`SIMPLIFY_MIN_GAIN`. The same arguments give the same output.
@@ -327,7 +334,7 @@ def smooth(
     Every interior waypoint ``w`` is replaced by a quadratic Bezier arc from ``w - r u_in`` to
     ``w + r u_out`` (control point ``w``, tangent to both segments; ``r = min(radius, half of
     each adjacent segment)``), sampled every ``spacing`` rad or finer. Each arc is checked on the
-    exact geometry at exactly the configurations :func:`apf3d.validate.validate_path` checks at
+    exact geometry at exactly the configurations :func:`apf3d.validate_path` checks at
     ``resolution`` (and, if ``clearance`` > 0, must keep that margin on the planner's distance
     model, as in :func:`simplify`); a failing arc is retried with half the radius, down to
     :data:`MIN_CORNER_RADIUS`, and the corner is kept sharp if none fits. The straight parts
@@ -588,7 +595,7 @@ def make_trajectory(
             for :meth:`Trajectory.sample` / ``to_json``).
         velocity_scale, acceleration_scale: fractions in (0, 1] of the limits.
         acceleration_limits: (nq,) rad/s^2; default
-            :data:`apf3d.trajectory.DEFAULT_ACCELERATION_LIMITS` of ``robot.name``. Velocity
+            :data:`apf3d.trajectory.timing.DEFAULT_ACCELERATION_LIMITS` of ``robot.name``. Velocity
             limits are the URDF's (``robot.velocity_limit``).
         simplify: shorten the path with :func:`simplify` first (static scenes).
         smooth: round its corners with :func:`smooth` (static scenes).
@@ -597,13 +604,14 @@ def make_trajectory(
         corner_radius: radius (rad) of :func:`smooth`.
         resolution: collision-check resolution (rad) of every validation.
 
-    Returns:
-        A :class:`~apf3d.trajectory.Trajectory` from the path's first row to its last, at rest
+    Returns
+        Returns:
+        A :class:`~apf3d.Trajectory` from the path's first row to its last, at rest
         at both ends, within the limits, whose samples at ``rate_hz`` (densely interpolated)
-        pass :func:`apf3d.validate.validate_path` (with moving obstacles: at the samples'
+        pass :func:`apf3d.validate_path` (with moving obstacles: at the samples'
         times). Candidates are tried in the order smoothed, simplified, smoothed and
         simplified with a :data:`FALLBACK_CLEARANCE` margin (when ``clearance`` is smaller),
-        raw; a fallback logs a warning on the ``apf3d.postprocess`` logger.
+        raw; a fallback logs a warning on the ``apf3d.trajectory.smoothing`` logger.
 
     Raises:
         TrajectoryError: the result is not a validated solution, or no candidate (not even
@@ -637,18 +645,19 @@ def compare_on_problems(
 ) -> list[dict[str, Any]]:
     """APF + :func:`simplify` + :func:`smooth` against RRTConnect + shortcut, per problem.
 
-    For every ``every``-th problem of each file (the first ``limit`` of those if > 0): load it
+    For every ``every``-th problem of each file (the first ``limit`` of those if > 0): load
+    it
     (invalid problems are skipped and reported), plan it with :func:`apf3d.plan` and with
-    :func:`apf3d.sampling.plan_rrtconnect` (``time_limit``, ``seed``), and for the problems
+    :func:`apf3d.plan_rrtconnect` (``time_limit``, ``seed``), and for the problems
     both solve measure the path lengths (rad) raw / simplified / simplified + smoothed and the
     trajectory duration (s) of :func:`make_trajectory`; for RRTConnect the raw length, the
-    length after :func:`apf3d.sampling.shortcut` (what ``plan_rrtconnect(simplify=True)``
+    length after :func:`apf3d.planning.rrtconnect.shortcut` (what ``plan_rrtconnect(simplify=True)``
     returns), the length after :func:`simplify` + :func:`smooth` instead, and the duration of
     the shortcut path smoothed and timed by :func:`make_trajectory` (``simplify=False``).
     """
-    from apf3d.planner import plan
-    from apf3d.sampling import SHORTCUT_ITERATIONS, plan_rrtconnect
-    from apf3d.scene import load_problem_entry
+    from apf3d.planning.apf import plan
+    from apf3d.planning.rrtconnect import SHORTCUT_ITERATIONS, plan_rrtconnect
+    from apf3d.problems.scene import load_problem_entry
 
     rows: list[dict[str, Any]] = []
     for f in files:
@@ -770,9 +779,10 @@ def format_comparison(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m apf3d.postprocess FILE.json [...] [--every K]``: print the comparison."""
-    parser = argparse.ArgumentParser(prog="python -m apf3d.postprocess",
+    """``python -m apf3d.trajectory.smoothing FILE.json [...] [--every K]``: print the table."""
+    parser = argparse.ArgumentParser(prog="python -m apf3d.trajectory.smoothing",
                                      description=(compare_on_problems.__doc__ or "").split("\n")[0])
     parser.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
     parser.add_argument("--every", type=int, default=10, help="every k-th problem per file")

@@ -15,9 +15,9 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import DimensionMismatch, InvalidParameter, StartInCollision
+from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import Collision, Validation
-from apf3d.robot import Robot
-from apf3d.scene import Obstacle, Scene
+from apf3d.robots.robot import Robot
 
 #: Default maximum joint motion (rad) between two collision checks.
 RESOLUTION = 0.01

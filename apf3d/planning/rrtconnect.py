@@ -1,9 +1,10 @@
 """A sampling-based baseline (OMPL RRTConnect) and a path shortcutter, on the exact geometry.
 
 * :func:`plan_rrtconnect` plans in the robot's joint space with OMPL's RRTConnect. States are
-  checked with :class:`apf3d.validate.CollisionChecker` (exact meshes, environment and self), and
+  checked with :class:`apf3d.collision.validate.CollisionChecker` (exact meshes, environment and
+  self), and
   motions with a custom OMPL motion validator that checks *exactly* the configurations
-  :func:`apf3d.validate.validate_path` checks on a segment (no joint moves more than
+  :func:`apf3d.validate_path` checks on a segment (no joint moves more than
   ``resolution`` between two checks, the same interpolation formula), so an RRTConnect path
   passes the independent validation by construction.
   The search itself is lazy: RRTConnect checks its motions at ``search_resolution`` (0.05 rad),
@@ -34,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from apf3d.collision.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
+from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import PlanResult, PlanStatus
-from apf3d.robot import Robot
-from apf3d.scene import Obstacle, Scene
-from apf3d.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
+from apf3d.robots.robot import Robot
 
 #: Motion-check resolution (rad) of the RRTConnect search; the solution is re-checked (and
 #: repaired) at the caller's resolution.
@@ -65,7 +66,7 @@ def path_length(path: np.ndarray) -> float:
 
 
 def _steps(delta: np.ndarray, resolution: float) -> int:
-    """Number of checks of a segment: the same formula as :func:`apf3d.validate.validate_path`."""
+    """Number of checks of a segment: the same formula as :func:`apf3d.validate_path`."""
     return max(1, int(np.ceil(np.max(np.abs(delta)) / resolution - 1e-9)))
 
 
@@ -91,7 +92,7 @@ def segment_is_free(checker: CollisionChecker, qa: np.ndarray, qb: np.ndarray,
                     resolution: float = RESOLUTION, end_first: bool = True) -> bool:
     """True when the straight joint segment ``qa -> qb`` is collision-free.
 
-    The configurations checked are exactly those :func:`apf3d.validate.validate_path` checks
+    The configurations checked are exactly those :func:`apf3d.validate_path` checks
     for a path row ``qa`` followed by ``qb``: ``qa + (qb - qa) * (k / n)``, ``k = 1..n``, with
     the same ``n``; ``qa`` itself is assumed free. They are visited midpoints first and the check
     stops at the first collision; the end (``k = n``) comes first when ``end_first`` is true (a
@@ -511,7 +512,7 @@ def _solve(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.
 
 def _clearances(robot: Robot, obstacles: Sequence[Obstacle], path: np.ndarray) -> np.ndarray:
     """Robot-obstacle clearance (m) at each row, finite (a bound far from every obstacle)."""
-    from apf3d.distance import DistanceModel
+    from apf3d.collision.distance import DistanceModel
 
     dm = DistanceModel(robot, tuple(obstacles), influence_distance=CLEARANCE_INFLUENCE,
                        self_influence_distance=0.0)

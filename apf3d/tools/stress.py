@@ -7,10 +7,11 @@ a random collision-free start inside the joint limits, and a random collision-fr
 configuration, so that it is reachable). Problem ``k`` of seed ``S`` comes from
 ``np.random.default_rng([S, k])``: it does not depend on how many problems are drawn, so a
 failure is reproduced from ``(S, k)`` alone (``apf3d stress --seed S --scenes k+1``), and every
-case carries its scene as a dict of TOML keys (:func:`apf3d.scene.scene_from_dict` reads it back).
+case carries its scene as a dict of TOML keys (:func:`apf3d.problems.scene.scene_from_dict` reads
+it back).
 
 :func:`run_stress` plans every problem with :func:`apf3d.plan` and re-checks every reported
-success independently of the planner (:func:`recheck`): :func:`apf3d.validate.validate_path` at
+success independently of the planner (:func:`recheck`): :func:`apf3d.validate_path` at
 :data:`RECHECK_RESOLUTION` (half the planner's own validation step), the first row exactly the
 start, every row finite and inside the joint limits, and the last row at the goal within the
 planner's tolerance. A success that fails any of these is a *false success*.
@@ -33,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from apf3d.bench import map_ordered
 from apf3d.exceptions import Apf3dError, InvalidParameter
+from apf3d.tools.bench import map_ordered
 
 #: Robots ``apf3d stress`` knows.
 ROBOTS = ("panda", "ur5", "planar3")
@@ -97,7 +98,7 @@ class StressCase:
 # ---------------------------------------------------------------------- generation
 @functools.lru_cache(maxsize=8)
 def _robot(name: str) -> Any:
-    from apf3d.scene import scene_from_dict
+    from apf3d.problems.scene import scene_from_dict
 
     if name not in ROBOTS:
         raise InvalidParameter(f"unknown robot {name!r}; valid: {', '.join(ROBOTS)}")
@@ -160,8 +161,8 @@ def random_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
     Raises:
         InvalidParameter: unknown robot, or no collision-free start and goal were found.
     """
-    from apf3d.scene import scene_from_dict
-    from apf3d.validate import CollisionChecker
+    from apf3d.collision.validate import CollisionChecker
+    from apf3d.problems.scene import scene_from_dict
 
     robot = _robot(robot_name)
     ws = WORKSPACES[robot_name]
@@ -206,11 +207,11 @@ def recheck(scene: Any, result: Any, options: Any) -> str | None:
     """Why a reported success is false, or None when it holds (independent of the planner).
 
     Args:
-        scene: the :class:`~apf3d.scene.Scene`.
+        scene: the :class:`~apf3d.problems.scene.Scene`.
         result: its :class:`~apf3d.result.PlanResult`.
-        options: the :class:`~apf3d.planner.PlannerOptions` it was planned with (tolerances).
+        options: the :class:`~apf3d.planning.apf.PlannerOptions` it was planned with (tolerances).
     """
-    from apf3d.validate import validate_path
+    from apf3d.collision.validate import validate_path
 
     path = np.asarray(result.path, dtype=float)
     robot = scene.robot
@@ -287,8 +288,8 @@ def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = 
     Invalid input (any :class:`~apf3d.exceptions.Apf3dError`) is reported as ``INVALID``; any
     other exception is a library bug, reported as ``CRASH`` with its type and message.
     """
-    from apf3d.planner import PlannerOptions, plan
-    from apf3d.scene import scene_from_dict
+    from apf3d.planning.apf import PlannerOptions, plan
+    from apf3d.problems.scene import scene_from_dict
 
     base = {"name": scene_data.get("name", "?"), "success": False, "false_success": False,
             "reason": None, "iterations": 0, "planning_time_s": None, "rows": 0,
@@ -347,7 +348,7 @@ def run_stress(
     if robot not in ROBOTS:
         raise InvalidParameter(f"unknown robot {robot!r}; valid: {', '.join(ROBOTS)}")
     opts = dict(options or {})
-    from apf3d.planner import PlannerOptions
+    from apf3d.planning.apf import PlannerOptions
 
     PlannerOptions.from_mapping(opts)  # bad options fail here, not once per case
     t0 = time.perf_counter()

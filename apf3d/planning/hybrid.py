@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from apf3d.planner import PlannerOptions, plan
+from apf3d.collision.validate import CollisionChecker, validate_path
+from apf3d.planning.apf import PlannerOptions, plan
+from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult
-from apf3d.scene import Scene
-from apf3d.validate import CollisionChecker, validate_path
 
 #: APF iterations before the hybrid planner switches to RRTConnect (the APF's own default, so
 #: the hybrid solves at least what the APF solves).
@@ -49,7 +49,7 @@ def plan_hybrid(scene: Scene, options: PlannerOptions | Mapping[str, Any] | None
     apf = plan(scene, overrides)
     if apf.success or scene.goal.q is None or any(o.is_moving for o in scene.obstacles):
         return apf
-    from apf3d.sampling import plan_rrtconnect
+    from apf3d.planning.rrtconnect import plan_rrtconnect
 
     resume = _resume_row(scene, apf)
     sub = dataclasses.replace(scene, start=apf.path[resume].copy())

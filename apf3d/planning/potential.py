@@ -1,0 +1,357 @@
+"""The potential field of one planning problem: attraction, repulsion, joint limits, escapes' extra
+terms, the goal test and the bounded step rule."""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from apf3d.collision.distance import Contacts, DistanceModel, world_points
+from apf3d.options import PlannerOptions
+from apf3d.planning import fields
+from apf3d.problems.scene import Goal, Obstacle
+from apf3d.robots.robot import ControlPoint, Robot
+
+#: Smallest step scale of the backtracking line search.
+MIN_STEP_SCALE = 1.0 / 64.0
+#: Samples of a straight segment per compiled broad-phase call (``segment_is_free``).
+SCREEN_BLOCK = 16
+
+
+class FieldState(NamedTuple):
+    """The field at one configuration.
+
+    Attributes:
+        moment: M (eq. 15) plus the joint-limit force, shape (nq,).
+        potential: total potential.
+        clearance: minimum robot-obstacle distance (m).
+        goal_distance: distance to the goal (m or rad).
+        contacts: the nearest points that were computed.
+        repulsion: the repulsion's potential without the near-goal scaling (the same for every
+            field with these obstacles and options, whatever its goal).
+    """
+
+    moment: np.ndarray
+    potential: float
+    clearance: float
+    goal_distance: float
+    contacts: Contacts
+    repulsion: float = 0.0
+
+
+class PotentialField:
+    """The total potential of one problem: attraction to the goal, repulsion, joint limits.
+
+    Args:
+        robot: the robot.
+        obstacles: the obstacles.
+        goal: the goal.
+        options: planner options.
+        distance: a distance model of the same robot, obstacles and distance options to share
+            (e.g. with the reverse descent's field); None builds one.
+    """
+
+    def __init__(self, robot: Robot, obstacles, goal: Goal, options: PlannerOptions,
+                 distance: DistanceModel | None = None) -> None:
+        self.robot = robot
+        self.options = options
+        self.goal = goal
+        self.distance = distance if distance is not None else DistanceModel(
+            robot, obstacles, options.control_points, options.influence_distance,
+            options.self_influence_distance if options.self_repulsive_gain > 0 else 0.0)
+        self.lower, self.upper = robot.lower, robot.upper
+        points = self._attraction_points(goal)
+        self._att_joint = np.array([p.joint for p in points], dtype=np.int64)
+        self._att_offset = np.array([p.offset for p in points])
+        self._att_goal = self._goal_positions(goal)
+        self._ee_index = len(points) - 1 if goal.is_joint_goal else 0
+        self._ee_data = robot.model.createData()
+        vlim = np.asarray(robot.velocity_limit, dtype=float)
+        vlim = vlim[np.isfinite(vlim) & (vlim > 0)]
+        #: largest step of one clock tick with moving obstacles (rad): dt times the smallest
+        #: joint velocity limit
+        self._tick_step = options.dt * float(vlim.min()) if vlim.size else np.inf
+        self._q_goal = np.zeros(0) if goal.q is None else np.asarray(goal.q, dtype=float)
+        self._repulsion_scaling = (options.goal_repulsion_scaling if goal.q is not None
+                                   else options.goal_repulsion_distance)
+        #: A temporary end-effector attractor (escape strategy), with its gain.
+        self.virtual_target: np.ndarray | None = None
+        self.virtual_gain = options.attractive_gain
+        #: Temporary joint-space repulsors (q*, radius rad, gain) (escape strategy).
+        self.virtual_obstacles: list[tuple[np.ndarray, float, float]] = []
+
+    # ------------------------------------------------------------------ set-up
+    def _orientation_points(self) -> list[ControlPoint]:
+        frame = self.robot.model.frames[self.robot.end_effector_id]
+        d = self.options.orientation_point_offset
+        return [ControlPoint(f"ee{axis}", int(frame.parentJoint), frame.placement.act(vec))
+                for axis, vec in (("x", np.array([d, 0.0, 0.0])), ("y", np.array([0.0, d, 0.0])))]
+
+    def _attraction_points(self, goal: Goal) -> list[ControlPoint]:
+        ee = self.robot.control_points[-1]
+        if goal.is_joint_goal:
+            return [*self.robot.control_points[:-1], *self._orientation_points(), ee]
+        if goal.orientation_xyzw is not None:
+            return [ee, *self._orientation_points()]
+        return [ee]
+
+    def _goal_positions(self, goal: Goal) -> np.ndarray:
+        if goal.q is not None:
+            self.distance.update(goal.q)
+            return self._points()
+        targets = [np.asarray(goal.position, dtype=float)]
+        if goal.orientation_xyzw is not None:
+            import pinocchio as pin
+
+            x, y, z, w = goal.orientation_xyzw
+            pose = pin.SE3(pin.Quaternion(w, x, y, z).matrix(), targets[0])
+            d = self.options.orientation_point_offset
+            targets += [pose.act(np.array([d, 0.0, 0.0])), pose.act(np.array([0.0, d, 0.0]))]
+        return np.array(targets)
+
+    def _points(self) -> np.ndarray:
+        """World positions of the attraction points after ``distance.update``."""
+        return world_points(self.distance.homogeneous, self._att_joint, self._att_offset)
+
+    # ------------------------------------------------------------------ evaluation
+    def set_time(self, t: float) -> None:
+        """Place the moving obstacles at time ``t`` (s)."""
+        self.distance.set_time(t)
+
+    @property
+    def dynamic(self) -> bool:
+        """True when some obstacle moves."""
+        return self.distance.has_moving_obstacles
+
+    def end_effector(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World position (m) and z axis of the end effector at ``q``."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.robot.model, self._ee_data, q)
+        pose = self._ee_data.oMf[self.robot.end_effector_id]
+        return np.array(pose.translation), np.array(pose.rotation[:, 2])
+
+    def virtual_reached(self, q: np.ndarray, tolerance: float = 0.02) -> bool:
+        """The end effector is within ``tolerance`` (m) of the virtual target."""
+        if self.virtual_target is None:
+            return False
+        return bool(np.linalg.norm(self.end_effector(q)[0] - self.virtual_target) <= tolerance)
+
+    def _attraction(self, points: np.ndarray) -> tuple[np.ndarray, float]:
+        opts = self.options
+        if self.virtual_target is None:
+            return fields.attractive(points - self._att_goal, opts.attractive_gain,
+                                     opts.conic_distance)
+        # Escape: only the end effector is attracted, to the virtual target.
+        force = np.zeros_like(points)
+        k = self._ee_index
+        f_ee, u = fields.attractive(points[k:k + 1] - self.virtual_target, self.virtual_gain,
+                                    opts.conic_distance)
+        force[k] = f_ee[0]
+        return force, u
+
+    def _virtual_obstacle_force(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        force = np.zeros_like(q)
+        total = 0.0
+        for center, radius, gain in self.virtual_obstacles:
+            diff = q - center
+            dist = float(np.linalg.norm(diff))
+            if dist >= radius:
+                continue
+            d = max(dist, 1e-3)
+            mag, u = fields.repulsive(np.array([d]), gain, radius)
+            force += mag[0] * diff / d
+            total += u
+        return force, total
+
+    def goal_distance(self, q: np.ndarray, points: np.ndarray) -> float:
+        """Joint goals: |q - q_goal|_inf (rad); position goals: end-effector distance (m)."""
+        if self.goal.q is not None:
+            return float(np.abs(q - self.goal.q).max())
+        return float(np.linalg.norm(points[0] - self._att_goal[0]))
+
+    def reached(self, q: np.ndarray, state: FieldState, points: np.ndarray | None = None) -> bool:
+        """Criterion a: the goal is reached within tolerance."""
+        opts = self.options
+        if self.goal.q is not None:
+            return state.goal_distance <= opts.joint_tolerance
+        if state.goal_distance > opts.position_tolerance:
+            return False
+        if self.goal.orientation_xyzw is None or points is None:
+            return True
+        err = np.linalg.norm(points[1:] - self._att_goal[1:], axis=1).max()
+        return bool(err <= opts.orientation_tolerance * opts.orientation_point_offset)
+
+    def evaluate(self, q: np.ndarray) -> tuple[FieldState, np.ndarray]:
+        """The field at ``q``; also returns the attraction points' world positions."""
+        self.distance.update(q)
+        points = self._points()
+        return self.field_state(q, points, self.distance.contacts()), points
+
+    def field_state(self, q: np.ndarray, points: np.ndarray, contacts: Contacts) -> FieldState:
+        """The field at ``q`` from the attraction points' positions and the contacts (the part
+        of :meth:`evaluate` after kinematics and distances)."""
+        opts = self.options
+        dm = self.distance
+        if self.virtual_target is None and not self.virtual_obstacles:
+            # the common case in one compiled call (the same sums as below, in one kernel)
+            moment, potential, u_rep1, goal_distance, clearance = fields.field(
+                dm.jacobian, dm.support, points, self._att_goal, self._att_joint,
+                opts.attractive_gain, opts.conic_distance, contacts.distance, contacts.normal,
+                contacts.point, contacts.joint, contacts.other, contacts.other_joint,
+                contacts.is_self, contacts.lower_bound, opts.repulsive_gain,
+                opts.self_repulsive_gain, opts.influence_distance, opts.self_influence_distance,
+                q, self.lower, self.upper, opts.joint_limit_margin, opts.joint_limit_gain,
+                self._q_goal, opts.joint_attractive_gain, self._repulsion_scaling)
+            return FieldState(moment, potential, clearance, goal_distance, contacts, u_rep1)
+        f_att, u_att = self._attraction(points)
+        goal_distance = self.goal_distance(q, points)
+        jac = dm.jacobian
+        moment = fields.joint_moment(jac, dm.support, points, f_att, self._att_joint)
+        u_rep = u_rep1 = 0.0
+        if contacts.pair.size:
+            u_rep, u_rep1 = fields.repulsion_moment(
+                jac, dm.support, contacts.distance, contacts.normal, contacts.point,
+                contacts.joint, contacts.other, contacts.other_joint, contacts.is_self,
+                (opts.repulsive_gain, opts.self_repulsive_gain),
+                (opts.influence_distance, opts.self_influence_distance), moment,
+                self._goal_scale(q, goal_distance))
+        f_lim, u_lim = self._joint_space(q)
+        return FieldState(moment + f_lim, u_att + u_rep + u_lim, contacts.clearance,
+                          goal_distance, contacts, u_rep1)
+
+    def _joint_space(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        """Force and potential of the joint-space terms: limits, virtual obstacles and the
+        joint-space attraction to a joint goal."""
+        opts = self.options
+        f_lim, u_lim = fields.joint_limit(q, self.lower, self.upper, opts.joint_limit_margin,
+                                          opts.joint_limit_gain)
+        if self.virtual_obstacles:
+            f_virt, u_virt = self._virtual_obstacle_force(q)
+            f_lim, u_lim = f_lim + f_virt, u_lim + u_virt
+        if self.goal.q is not None and self.virtual_target is None and opts.joint_attractive_gain:
+            err = q - self.goal.q
+            f_lim -= opts.joint_attractive_gain * err
+            u_lim += 0.5 * opts.joint_attractive_gain * float(err @ err)
+        return f_lim, u_lim
+
+    def potential_at(self, q: np.ndarray, repulsion: float) -> tuple[float, float]:
+        """(potential, goal distance) at ``q`` given the repulsion's potential there at full
+        gain (``FieldState.repulsion`` of any field with the same obstacles and options): no
+        distance query, only kinematics."""
+        self.distance.update(q)
+        points = self._points()
+        _, u_att = self._attraction(points)
+        goal_distance = self.goal_distance(q, points)
+        scale = self._goal_scale(q, goal_distance) if repulsion else 0.0
+        return u_att + scale * repulsion + self._joint_space(q)[1], goal_distance
+
+    def _goal_scale(self, q: np.ndarray, goal_distance: float) -> float:
+        """Repulsion factor that vanishes at the goal (1 far from it)."""
+        if self.goal.q is not None:
+            scale = self.options.goal_repulsion_scaling
+            dist = float(np.linalg.norm(q - self.goal.q))
+        else:
+            scale = self.options.goal_repulsion_distance
+            dist = goal_distance
+        return 1.0 if scale <= 0 else min(1.0, dist / scale)
+
+    def step(self, q: np.ndarray, state: FieldState, scale: float = 1.0) -> np.ndarray:
+        """The bounded batch update of eq. 22, clamped into the joint limits.
+
+        ``scale`` (<= 1) shortens the step; the planner halves it when a step would raise the
+        potential (a backtracking line search), so the descent settles instead of oscillating.
+        """
+        opts = self.options
+        cap = min(opts.max_step, self._tick_step) if self.dynamic else opts.max_step
+        return _bounded_step(q, state.moment, opts.step_gain * scale, cap * scale,
+                             self.lower, self.upper)
+
+    # ------------------------------------------------------------------ straight segments
+    def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
+                        t0: float | None = None, margin: float = 0.0) -> bool:
+        """True when no sample of the straight segment, every ``resolution`` (rad, the samples
+        of :func:`segment_samples`), brings a pair closer than ``margin`` (m).
+
+        With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
+        (each sample becomes a path row). The samples go in bisection order, so a collision
+        usually ends the check early. With static obstacles a compiled broad phase screens
+        blocks of samples first (:meth:`~apf3d.collision.distance.DistanceModel.screen_segment`);
+        coal
+        is called only where some pair can come within the margin, and stops at the first
+        pair that does.
+        """
+        n = segment_samples(qa, qb, resolution)
+        order = _bisection_order(n)
+        dm = self.distance
+        within = margin + 1e-9
+        screened = not self.dynamic and dm.screening
+        count = np.zeros(0, dtype=np.int64)
+        for j, k in enumerate(order):
+            if screened and j % SCREEN_BLOCK == 0:
+                block = dm.screen_segment(qa, qb, n, np.array(order[j:j + SCREEN_BLOCK]), within)
+                assert block is not None
+                count = block
+            if screened and count[j % SCREEN_BLOCK] == 0:
+                continue
+            if t0 is not None and self.dynamic:
+                dm.set_time(t0 + (k + 1) * self.options.dt)
+            dm.update(qa + (qb - qa) * ((k + 1) / n))
+            if dm.any_within(margin):
+                return False
+        return True
+
+
+def segment_samples(qa: np.ndarray, qb: np.ndarray, resolution: float) -> int:
+    """Number of samples (the end included, the start not) of a straight segment checked every
+    ``resolution`` (rad, infinity norm)."""
+    return max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
+
+
+@njit(cache=True)
+def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover - compiled
+    """``clip(q + gain M, lower, upper)`` with ``|gain M|_inf`` capped at ``max_step`` (rad)."""
+    size = 0.0
+    for k in range(q.shape[0]):
+        size = max(size, abs(gain * moment[k]))
+    ratio = max_step / size if size > max_step else 1.0
+    out = np.empty_like(q)
+    for k in range(q.shape[0]):
+        out[k] = min(max(q[k] + gain * moment[k] * ratio, lower[k]), upper[k])
+    return out
+
+
+@functools.cache
+def warm_up() -> None:
+    """Load the step's compiled kernels (numba; compiled once and cached on disk) now.
+
+    :func:`plan` (and so the hybrid planner) calls it before starting its clock: the first plan
+    in a process would otherwise count about half a second of loading as planning time.
+    RRTConnect's timed search uses no kernel. Free after the first call.
+    """
+    robot = Robot.from_example("planar3")
+    ball = Obstacle(name="ball", type="sphere", position=np.array([1.0, 0.2, 0.0]), radius=0.1)
+    field = PotentialField(robot, [ball], Goal(q=np.full(robot.nq, 0.1)), PlannerOptions())
+    q = np.zeros(robot.nq)
+    state, _ = field.evaluate(q)
+    field.step(q, state)
+    field.segment_is_free(q, q + 0.05, 0.01, margin=0.5)
+    fields.repulsive(np.array([0.05]), 1.0, 0.1)
+
+
+def _bisection_order(n: int) -> list[int]:
+    """Indices 0..n-1, coarse to fine (midpoints first): collisions are found sooner."""
+    order: list[int] = [n - 1]
+    seen = {n - 1}
+    step = n
+    while step > 1:
+        step = max(1, step // 2)
+        for k in range(step - 1, n, step):
+            if k not in seen:
+                seen.add(k)
+                order.append(k)
+    return order
+

@@ -1,0 +1,1 @@
+"""From a path to a trajectory: shortcutting, corner smoothing, time parameterization, export."""
