@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import SCENES
 
-from apf3d import PlanStatus, load_scene, plan, plots
+from apf3d import PlanStatus, load_scene, plan
+from apf3d.viz import plots
 from apf3d.exceptions import InvalidParameter
 from apf3d.problems.scene import Goal, Obstacle, Scene
 
