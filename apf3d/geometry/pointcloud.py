@@ -7,8 +7,9 @@ the caller's to add). It answers:
 * :meth:`PointCloud.nearest_to_capsules` (the planner's hot path): for K capsules (segment
   ``a_k b_k`` grown by ``r_k``, the bounding capsules of the links), the nearest point of each
   and its distance ``|p - segment| - r_k - point_radius`` when that is <= ``cutoff``. Exact (the
-  same float64 formula as a brute-force loop, to the last bits) and never misses a point within
-  the cutoff: the tree is only pruned by true lower bounds, with 1e-9 relative slack.
+  float64 point-to-segment formula of a brute-force loop; tested to agree to 1e-12 m) and never
+  misses a point within the cutoff: the tree is only pruned by true lower bounds, shrunk by a
+  4e-9 relative slack against their own rounding.
 * :meth:`PointCloud.within` / :meth:`PointCloud.collides` / :meth:`PointCloud.distance_to_shape`
   (validation): the points whose exact Euclidean distance to a coal shape (Sphere, Box, Capsule,
   Cylinder, Convex) placed in the world is <= ``point_radius + margin``. Candidates come from the
@@ -20,9 +21,9 @@ the caller's to add). It answers:
 Tolerance between the two: a link's bounding capsule contains the link, so the capsule
 clearance is a lower bound of the exact point-to-link clearance: ``capsule distance <= exact
 distance`` always (conservative), and the gap is at most the capsule's excess over the link
-(for the Panda's hulls, up to ~the capsule radius minus the link's half-thickness, a few cm
-at the flat ends); the planner wants the exact one for its gradients near contact and can
-refine the capsule's candidate with :meth:`PointCloud.distance_to_shape`.
+(measured on the Panda's hulls at 100 random configurations, 252 link-cloud pairs within
+0.1 m: median 15 mm, p95 72 mm, max 95 mm); the planner wants the exact one for its gradients
+near contact and can refine with :meth:`PointCloud.distance_to_shape`.
 
 The structure: points sorted along a 30-bit Morton (Z-order) curve over their bounding box
 (compiled LSD radix sort, 3 passes of 10 bits, O(N)); leaves of :data:`LEAF_SIZE` consecutive
@@ -33,17 +34,34 @@ box-to-segment-box gap and the box's bounding sphere to the segment) exceeds the
 so far, so a capsule far from the cloud costs one root test and points far from the arm cost
 nothing.
 
-Chosen by measurement (this 2-core machine, numba 0.6x, points on the surfaces of 10 random
-boxes in front of the Panda, query = the 17 bounding capsules of the Panda at random
-configurations with cutoff 0.1 m; ``apf3d.tools.cloud_profile.compare_structures``):
+Chosen by measurement (this 2-core machine, numba 0.6x, no fastmath; points on the surfaces of
+10 random boxes in front of the Panda; query = the Panda's 17 link capsules at one random
+configuration, cutoff 0.1 m, median over 100 configurations, best of 3;
+``python -m apf3d.tools.cloud_profile``):
 
-================================  ==========  ===========  ===========  =====================
-structure                          10k build   100k build   300k build   17-capsule query
-================================  ==========  ===========  ===========  =====================
-Morton tree (this module)              see ``MEASURED`` below
-================================  ==========  ===========  ===========  =====================
+==============================  ==============================  ============================
+structure                       build ms (10k / 100k / 300k)    17-capsule query us (same N)
+==============================  ==============================  ============================
+Morton tree (this module)       0.4 / 5.0 / 20                  10 / 13 / 15
+uniform grid, 4 cm cells        0.15 / 1.6 / 5.5                9 / 20 / 26
+uniform grid, 2 cm cells        0.2 / 1.9 / 5.7                 44 / 48 / 54
+coal OcTree, 1 cm voxels        2.7 / 25 / 30                   3100 / 8200 / 5000
+scipy cKDTree (8 samples/seg)   2.0 / 35 / 96                   96 / 500 / 1570
+==============================  ==============================  ============================
 
-MEASURED
+(grid query at 100k for 1 / 2 / 4 / 8 cm cells: 278 / 48 / 15 / 24 us, kernel only.) The grid
+builds fastest but its query depends on a cell size that suits one density and one cutoff
+(1 cm is 18x slower than 4 cm), and a dense grid's memory grows with the bounding box (a 10 m
+room at 4 cm is 15 M cells); the tree adapts to the density, needs O(N) memory whatever the
+extent, visits the nearer boxes first so its query barely grows with N, and builds 100k points
+in 5 ms (target 30 ms). coal's OcTree answers a capsule against voxels (not points) and costs
+milliseconds per call through Python; cKDTree answers points, not segments, and its build is
+slower than the target. Ingest of 100k points: 4.9 ms; an APF step among 10 spheres measured
+12.7 us in the same run (18.6 us in another), so adding the cloud query (median 13 us at 100k,
+17 us at 300k; p95 55 / 83 us, at configurations where links cut through the boxes and many
+points are near the axis) gives 2.0x / 2.3x a 10-primitive step (target <= 3x; the repulsion
+of the hits is not counted). The validation check (:meth:`collides` for
+the 17 Panda links at 100k points) takes ~0.25 ms.
 """
 
 from __future__ import annotations
@@ -145,13 +163,15 @@ class PointCloud:
         if not np.isfinite(margin) or margin < 0:
             raise InvalidParameter(f"margin must be a finite number >= 0, got {margin!r}")
         rot, trans = _pose(pose)
-        kind, params, verts, tris = _shape_table(shape)
+        kind, params, verts, tris, normals, offs = _cached_table(shape)
         shape.computeLocalAABB()
         centre = rot @ np.asarray(shape.aabb_center, dtype=float) + trans
         reach = float(shape.aabb_radius) + self.point_radius + margin
         cand = _within(self.points, self._boxes, self._offsets, self.leaf_size, centre, centre,
                        reach * (1 + _SLACK) + 1e-12)
-        d = _shape_distances(self.points, cand, kind, params, verts, tris, rot, trans)
+        limit = (self.point_radius + margin) * (1 + _SLACK) + 1e-12
+        d = _shape_distances(self.points, cand, kind, params, verts, tris, normals, offs, rot,
+                             trans, limit)
         d -= self.point_radius
         keep = d <= margin
         idx, dist = self.order[cand[keep]], d[keep]
@@ -233,6 +253,28 @@ def _pose(pose: object) -> tuple[np.ndarray, np.ndarray]:
         raise InvalidParameter(f"rotation (3, 3) and translation (3,), got {rot.shape}, "
                                f"{trans.shape}")
     return np.ascontiguousarray(rot), np.ascontiguousarray(trans)
+
+
+#: shape tables by id of the shape (holding the shape, so that the id stays its own)
+_TABLES: dict[int, tuple[coal.CollisionGeometry, tuple]] = {}
+
+
+def _cached_table(shape: coal.CollisionGeometry) -> tuple:
+    """:func:`_shape_table` and the hull's facets; a hull's are computed once per shape object
+    (reading its triangles through coal's bindings costs ~0.3 ms; hulls are not edited in
+    place), the primitives' every time."""
+    hit = _TABLES.get(id(shape))
+    if hit is not None and hit[0] is shape:
+        return hit[1]
+    kind, params, verts, tris = _shape_table(shape)
+    normals, offs = _facets(verts, tris)
+    if kind != 4:
+        return kind, params, verts, tris, normals, offs
+    if len(_TABLES) >= 1024:
+        _TABLES.clear()
+    table = (kind, params, verts, tris, normals, offs)
+    _TABLES[id(shape)] = (shape, table)
+    return table
 
 
 _SHAPES = {"Sphere": 0, "Box": 1, "Capsule": 2, "Cylinder": 3, "Convex": 4}
@@ -521,14 +563,15 @@ def _seg3(p, a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _hull_distance(q, verts, tris, normals, offs):  # pragma: no cover - compiled
+def _hull_distance(q, verts, tris, normals, offs, limit):  # pragma: no cover - compiled
     """Signed distance from q to the convex hull (local frame): inside, the largest facet-plane
-    distance (minus the depth); outside, the nearest triangle."""
+    distance (minus the depth); outside, the nearest triangle. When the largest plane distance
+    (a lower bound) exceeds ``limit``, that bound instead."""
     worst = -np.inf
     for f in range(tris.shape[0]):
         s = normals[f, 0] * q[0] + normals[f, 1] * q[1] + normals[f, 2] * q[2] - offs[f]
         worst = max(worst, s)
-    if worst <= 0.0:
+    if worst <= 0.0 or worst > limit:
         return worst
     best = np.inf
     for f in range(tris.shape[0]):
@@ -590,11 +633,11 @@ def _facets(verts, tris):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _shape_distances(points, cand, kind, params, verts, tris, rot, trans
-                     ):  # pragma: no cover - compiled
-    """Exact signed distances of points[cand] to the shape placed at (rot, trans)."""
+def _shape_distances(points, cand, kind, params, verts, tris, normals, offs, rot, trans,
+                     limit):  # pragma: no cover - compiled
+    """Exact signed distances of points[cand] to the shape placed at (rot, trans) (for hulls,
+    exact where <= ``limit``, a lower bound > ``limit`` elsewhere)."""
     out = np.empty(cand.shape[0])
-    normals, offs = _facets(verts, tris)
     q = np.empty(3)
     for j in range(cand.shape[0]):
         p = points[cand[j]]
@@ -623,6 +666,6 @@ def _shape_distances(points, cand, kind, params, verts, tris, rot, trans
             else:
                 d = max(dr, dz)
         else:
-            d = _hull_distance(q, verts, tris, normals, offs)
+            d = _hull_distance(q, verts, tris, normals, offs, limit)
         out[j] = d
     return out
