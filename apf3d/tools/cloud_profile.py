@@ -59,8 +59,8 @@ def _panda_capsules(samples: int, seed: int
                     ) -> tuple[Any, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """The Panda and its links' bounding capsules (a, b, r) in the world at ``samples`` random
     configurations."""
-    from apf3d.distance import DistanceModel, world_points
-    from apf3d.robot import Robot
+    from apf3d.collision.distance import DistanceModel, world_points
+    from apf3d.robots.robot import Robot
 
     robot = Robot.from_example("panda")
     dm = DistanceModel(robot, [])
@@ -91,7 +91,7 @@ def profile_cloud(n_points_list: list[int] | tuple[int, ...] = (10_000, 100_000,
     """Per N: ingest ms and the median/p95 microseconds of the Panda's capsule query (all
     configurations, and those with some capsule within :data:`CUTOFF` of the cloud), with one
     APF step among 10 spheres (``apf3d.profile.profile_step``) for the ratio."""
-    from apf3d.profile import profile_step
+    from apf3d.tools.step_profile import profile_step
 
     _, caps = _panda_capsules(samples, seed)
     step = profile_step("panda", 10, samples=step_samples, repeats=repeats)["median_step_us"]
