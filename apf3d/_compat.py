@@ -29,7 +29,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "apf3d.escape": ("apf3d.planning.escape", "apf3d.options"),
     "apf3d.planner": ("apf3d.planning.apf", "apf3d.planning.potential", "apf3d.planning.segments",
                       "apf3d.options"),
-    "apf3d.sampling": ("apf3d.planning.rrtconnect", "apf3d.trajectory.shortcut",
+    "apf3d.sampling": ("apf3d.planning.rrtconnect", "apf3d.planning.shortcut",
                        "apf3d.planning.segments", "apf3d.result"),
     "apf3d.hybrid": ("apf3d.planning.hybrid",),
     "apf3d.reactive": ("apf3d.planning.reactive",),

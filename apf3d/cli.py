@@ -7,6 +7,7 @@ traceback).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -61,6 +62,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also summarise problems with index < SPLIT (tuning) and >= SPLIT apart")
     b.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
 
+    bt = sub.add_parser("bench-trajectory",
+                        help="APF + simplify + smooth against RRTConnect + shortcut: path "
+                             "lengths and trajectory durations on problem-set/1 files")
+    bt.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
+    bt.add_argument("--every", type=int, default=10, help="every k-th problem per file")
+    bt.add_argument("--limit", type=int, default=0, help="at most N problems per file")
+    bt.add_argument("--time-limit", type=float, default=5.0, help="RRTConnect limit (s)")
+    bt.add_argument("--seed", type=int, default=0)
+    bt.add_argument("--out", help="also write the per-problem rows as JSON")
+
     f = sub.add_parser("profile", help="time one full APF step")
     f.add_argument("--robot", default="panda")
     f.add_argument("--obstacles", type=int, nargs="+", default=[10])
@@ -109,7 +120,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().print_help()
         sys.stderr.write("apf3d: error: a command is required (plan, bench, profile, ...)\n")
         return EXIT_INVALID
-    handlers = {"plan": _plan, "bench": _bench, "profile": _profile,
+    handlers = {"plan": _plan, "bench": _bench, "bench-trajectory": _bench_trajectory,
+                "profile": _profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
                 "stress": _stress}
     try:
@@ -231,7 +243,7 @@ def _bench(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"planners": planners, "runs": {}}
     for planner in planners:
         tasks = _select(bench.list_tasks(args.files, planner, options), args.limit, args.every)
-        with bench.make_executor(args.workers) or _NullContext() as ex:
+        with bench.make_executor(args.workers) or contextlib.nullcontext() as ex:
             problems = bench.run_benchmark(tasks, ex, bench.progress_bar())
         summary = bench.summarize(problems, args.split)
         print(bench.format_table(summary, planner))
@@ -256,12 +268,24 @@ def _select(tasks: list, limit: int, every: int) -> list:
     return chosen
 
 
-class _NullContext:
-    def __enter__(self) -> None:
-        return None
+def _bench_trajectory(args: argparse.Namespace) -> int:
+    """The trajectory benchmark (:mod:`apf3d.tools.trajectory_bench`): the table on stdout,
+    one progress line per problem on stderr."""
+    import time
 
-    def __exit__(self, *exc: object) -> None:
-        return None
+    from apf3d.result import write_json_atomic
+    from apf3d.tools.trajectory_bench import compare_on_problems, format_trajectory_comparison
+
+    _check_writable(args.out)
+    t0 = time.perf_counter()
+    rows = compare_on_problems(args.files, every=args.every, limit=args.limit,
+                               time_limit=args.time_limit, seed=args.seed,
+                               progress=lambda s: print(s, file=sys.stderr, flush=True))
+    print(format_trajectory_comparison(rows))
+    print(f"wall time: {time.perf_counter() - t0:.0f} s")
+    if args.out:
+        write_json_atomic(args.out, rows)
+    return EXIT_OK
 
 
 def _profile(args: argparse.Namespace) -> int:

@@ -1,4 +1,4 @@
-"""Results of a planning run."""
+"""Results of a planning run, and the length of a joint path (:func:`path_length`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from apf3d.exceptions import InvalidParameter
+from apf3d.exceptions import DimensionMismatch, InvalidParameter
 
 
 class PlanStatus(enum.Enum):
@@ -137,9 +137,7 @@ class PlanResult:
     @property
     def path_length(self) -> float:
         """Joint-space length of the path (rad, sum of Euclidean step norms)."""
-        if len(self.path) < 2:
-            return 0.0
-        return float(np.linalg.norm(np.diff(self.path, axis=0), axis=1).sum())
+        return path_length(self.path)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON result of ``apf3d plan --out`` (see the README for the keys)."""
@@ -169,6 +167,16 @@ class PlanResult:
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
+
+
+def path_length(path: np.ndarray) -> float:
+    """Joint-space length of a path (rad): the sum of the Euclidean norms of its steps."""
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 2:
+        raise DimensionMismatch(f"path must have shape (N, nq), got {path.shape}")
+    if len(path) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> Path:

@@ -162,7 +162,8 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
     margin: the screened, early-exit check against coal on every robot-obstacle and self pair;
     the same answer without the compiled screening."""
     from apf3d.collision.distance import DistanceModel
-    from apf3d.planning.apf import PotentialField, segment_samples
+    from apf3d.geometry.paths import segment_steps
+    from apf3d.planning.apf import PotentialField
 
     scene = load_scene(SCENES / f"{name}.toml")
     opts = PlannerOptions.from_mapping(scene.planner)
@@ -179,7 +180,7 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
         qb = qa + (qb - qa) * rng.uniform(0.05, 0.4)
         for margin in (0.0, 0.005, 0.05):
             free = field.segment_is_free(qa, qb, 0.01, margin=margin)
-            n = segment_samples(qa, qb, 0.01)
+            n = segment_steps(qa, qb, 0.01, slack=0.0)
             closest = np.inf
             for k in range(n):
                 every.update(qa + (qb - qa) * ((k + 1) / n))

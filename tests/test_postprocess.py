@@ -16,7 +16,7 @@ from conftest import ROOT, SCENES
 import apf3d
 from apf3d.collision.validate import validate_path
 from apf3d.exceptions import Apf3dError, InvalidParameter
-from apf3d.planning.rrtconnect import path_length
+from apf3d.result import path_length
 from apf3d.trajectory.smoothing import (
     MovingObstacleRetimingError,
     TrajectoryError,

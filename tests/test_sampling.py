@@ -14,15 +14,11 @@ pytest.importorskip("ompl")
 from apf3d import PlanStatus, load_scene, validate_path  # noqa: E402
 from apf3d.collision.validate import CollisionChecker  # noqa: E402
 from apf3d.exceptions import InvalidParameter  # noqa: E402
-from apf3d.planning.rrtconnect import (  # noqa: E402
-    _bisection_order,
-    path_length,
-    plan_rrtconnect,
-    segment_is_free,
-    shortcut,
-    subdivide,
-)
+from apf3d.geometry.paths import sample_order  # noqa: E402
+from apf3d.planning.rrtconnect import plan_rrtconnect  # noqa: E402
+from apf3d.planning.shortcut import segment_is_free, shortcut, subdivide  # noqa: E402
 from apf3d.problems.scene import Goal, Obstacle  # noqa: E402
+from apf3d.result import path_length  # noqa: E402
 
 SCENES = Path(__file__).parent.parent / "scenes"
 
@@ -111,11 +107,12 @@ def test_bad_arguments(gap, kwargs):
 
 
 # ---------------------------------------------------------------------- segment checks
-def test_bisection_order_visits_each_interior_index_once():
+def test_sample_order_visits_each_sample_once_the_end_last_for_path_rows():
     for n in range(1, 40):
-        order = _bisection_order(n)
-        assert sorted(order) == list(range(1, n))
-    assert _bisection_order(8)[0] == 4
+        order = sample_order(n, end_first=False)
+        assert sorted(order) == list(range(1, n + 1))
+        assert order[-1] == n
+    assert sample_order(8, end_first=False)[0] == 4
 
 
 def test_segment_check_agrees_with_validate_path(gap):

@@ -379,15 +379,15 @@ P3 = np.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.3]])
         (
             dict(path=np.zeros(3)),
             DimensionMismatch,
-            r"path must have shape \(N, nq\).*got shape \(3,\)",
+            r"path must have shape \(N, nq\), got \(3,\)",
         ),
-        (dict(path=np.zeros((0, 3))), DimensionMismatch, r"got shape \(0, 3\)"),
-        (dict(path=np.zeros((2, 3, 1))), DimensionMismatch, r"got shape \(2, 3, 1\)"),
+        (dict(path=np.zeros((0, 3))), DimensionMismatch, r"got \(0, 3\)"),
+        (dict(path=np.zeros((2, 3, 1))), DimensionMismatch, r"got \(2, 3, 1\)"),
         (dict(path=[[0.0, 1.0], [0.0]]), InvalidParameter, r"path must be a numeric array"),
         (
             dict(path=[[0.0, 0.0, 0.0], [0.0, math.nan, 0.0]]),
             InvalidParameter,
-            r"path must be finite, got path\[1, 1\]=nan",
+            r"path has non-finite values, first path\[1, 1\]=nan",
         ),
         (dict(path=[[0.0, 0.0, math.inf], [0.0, 0.0, 0.0]]), InvalidParameter, r"path\[0, 2\]=inf"),
         (

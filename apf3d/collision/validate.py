@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import DimensionMismatch, InvalidParameter, StartInCollision
+from apf3d.geometry.paths import check_path, dense_samples, step_counts
 from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import Collision, Validation
 from apf3d.robots.robot import Robot
@@ -145,7 +146,7 @@ class CollisionChecker:
         """
         checks = 0
         times = None if t is None or not self._moving else np.asarray(t, dtype=float)
-        for step, q, frac in _dense(path, resolution):
+        for step, q, frac in dense_samples(path, resolution):
             checks += 1
             if times is not None:
                 t_here = times[step] if step == 0 else \
@@ -160,16 +161,6 @@ class CollisionChecker:
 
 def _transform(pose: pin.SE3) -> coal.Transform3s:
     return coal.Transform3s(pose.rotation, pose.translation)
-
-
-def _dense(path: np.ndarray, resolution: float):
-    """Yield (row index, configuration) along the path, interpolated at ``resolution``."""
-    yield 0, path[0], 0.0
-    for i in range(1, len(path)):
-        delta = path[i] - path[i - 1]
-        n = max(1, int(np.ceil(np.max(np.abs(delta)) / resolution - 1e-9)))
-        for k in range(1, n + 1):
-            yield i, path[i - 1] + delta * (k / n), k / n
 
 
 def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obstacle],
@@ -197,7 +188,7 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
     path = _checked_path(robot, path)
     resolution = _checked_resolution(resolution)
     deltas = np.max(np.abs(np.diff(path, axis=0)), axis=1, initial=0.0)
-    checks = 1 + float(np.sum(np.maximum(np.ceil(deltas / resolution - 1e-9), 1.0)))  # _dense
+    checks = 1 + float(np.sum(step_counts(deltas, resolution)))  # dense_samples
     if checks > MAX_CHECKS:
         raise InvalidParameter(f"validating this path at resolution {resolution:.3g} needs "
                                f"{checks:.3g} collision checks, more than {MAX_CHECKS:.0e}: "
@@ -214,17 +205,7 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
 
 
 def _checked_path(robot: Robot, path: object) -> np.ndarray:
-    if isinstance(path, str | bytes):
-        raise InvalidParameter(f"path must be an (N, {robot.nq}) array of numbers, got {path!r}")
-    try:
-        arr = np.asarray(path, dtype=float)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise InvalidParameter(f"path must be an (N, {robot.nq}) array of numbers, "
-                               f"got {type(path).__name__}: {exc}") from exc
-    if arr.ndim != 2 or arr.shape[1] != robot.nq or len(arr) == 0:
-        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidParameter("path has non-finite values")
+    arr = check_path(path, robot.nq)
     outside = (arr < robot.lower - LIMIT_TOLERANCE) | (arr > robot.upper + LIMIT_TOLERANCE)
     if np.any(outside):
         row, j = (int(k) for k in np.argwhere(outside)[0])

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import InvalidParameter
+from apf3d.geometry.paths import segment_point, segment_steps
 from apf3d.options import PlannerOptions
 from apf3d.planning.escape import EscapeContext, MinimumDetector, make_strategies
 from apf3d.planning.potential import (  # noqa: F401
@@ -42,9 +43,7 @@ from apf3d.planning.potential import (  # noqa: F401
     SCREEN_BLOCK,
     FieldState,
     PotentialField,
-    _bisection_order,
     _bounded_step,
-    segment_samples,
     warm_up,
 )
 from apf3d.problems.scene import Goal, Scene, out_of_bounds
@@ -435,7 +434,7 @@ class _Bidirectional:
         margin = _connect_margin(field, self.fwd.state.clearance, self.bwd.state.clearance)
         if not field.segment_is_free(self.fwd.q, self.bwd.q, resolution, margin=margin):
             return False
-        self._join(segment_samples(self.fwd.q, self.bwd.q, resolution))
+        self._join(segment_steps(self.fwd.q, self.bwd.q, resolution, slack=0.0))
         return True
 
     def _join(self, n_checks: int) -> None:
@@ -495,7 +494,7 @@ def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Tra
     if not field.segment_is_free(q, goal, resolution, t0, margin):
         return False
     first = len(trace.path) - 1
-    rows = _segment_rows(field, q, goal, segment_samples(q, goal, resolution))
+    rows = _segment_rows(field, q, goal, segment_steps(q, goal, resolution, slack=0.0))
     for k, qk in enumerate(rows):
         qk = goal.copy() if k == len(rows) - 1 else qk
         trace.add_unevaluated(qk, float(np.max(np.abs(goal - qk))))
@@ -507,9 +506,8 @@ def _segment_rows(field: PotentialField, qa: np.ndarray, qb: np.ndarray, n_check
                   ) -> list[np.ndarray]:
     """Rows of a checked straight segment (``qb`` last): one per check with moving obstacles
     (each row is a clock tick the check was made at), else ``max_step`` apart."""
-    n = n_checks if field.dynamic else max(
-        1, int(np.ceil(np.max(np.abs(qb - qa)) / field.options.max_step)))
-    return [qa + (qb - qa) * ((k + 1) / n) for k in range(n)]
+    n = n_checks if field.dynamic else segment_steps(qa, qb, field.options.max_step, slack=0.0)
+    return [segment_point(qa, qb, k, n) for k in range(1, n + 1)]
 
 
 def _connect_margin(field: PotentialField, clear_a: float, clear_b: float) -> float:

@@ -4,12 +4,14 @@ terms, the goal test and the bounded step rule."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from apf3d.collision.distance import Contacts, DistanceModel, world_points
+from apf3d.geometry.paths import samples_pass, segment_point, segment_steps
 from apf3d.options import PlannerOptions
 from apf3d.planning import fields
 from apf3d.problems.scene import Goal, Obstacle
@@ -274,41 +276,35 @@ class PotentialField:
     def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
                         t0: float | None = None, margin: float = 0.0) -> bool:
         """True when no sample of the straight segment, every ``resolution`` (rad, the samples
-        of :func:`segment_samples`), brings a pair closer than ``margin`` (m).
+        ``k = 1..n`` of :func:`apf3d.geometry.paths.segment_steps` with ``slack=0.0``), brings
+        a pair closer than ``margin`` (m).
 
-        With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + (k+1) dt``
-        (each sample becomes a path row). The samples go in bisection order, so a collision
-        usually ends the check early. With static obstacles a compiled broad phase screens
-        blocks of samples first (:meth:`~apf3d.collision.distance.DistanceModel.screen_segment`);
-        coal
-        is called only where some pair can come within the margin, and stops at the first
-        pair that does.
+        With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + k dt``
+        (each sample becomes a path row). The samples go coarse to fine
+        (:func:`apf3d.geometry.paths.sample_order`), so a collision usually ends the check
+        early. With static obstacles a compiled broad phase screens blocks of
+        :data:`SCREEN_BLOCK` samples first
+        (:meth:`~apf3d.collision.distance.DistanceModel.screen_segment`); coal is called only
+        where some pair can come within the margin, and stops at the first pair that does.
         """
-        n = segment_samples(qa, qb, resolution)
-        order = _bisection_order(n)
+        n = segment_steps(qa, qb, resolution, slack=0.0)
         dm = self.distance
         within = margin + 1e-9
         screened = not self.dynamic and dm.screening
-        count = np.zeros(0, dtype=np.int64)
-        for j, k in enumerate(order):
-            if screened and j % SCREEN_BLOCK == 0:
-                block = dm.screen_segment(qa, qb, n, np.array(order[j:j + SCREEN_BLOCK]), within)
-                assert block is not None
-                count = block
-            if screened and count[j % SCREEN_BLOCK] == 0:
-                continue
-            if t0 is not None and self.dynamic:
-                dm.set_time(t0 + (k + 1) * self.options.dt)
-            dm.update(qa + (qb - qa) * ((k + 1) / n))
-            if dm.any_within(margin):
-                return False
-        return True
 
+        def block_ok(ks: Sequence[int]) -> bool:
+            count = dm.screen_segment(qa, qb, n, np.array(ks) - 1, within) if screened else None
+            for j, k in enumerate(ks):
+                if count is not None and count[j] == 0:
+                    continue
+                if t0 is not None and self.dynamic:
+                    dm.set_time(t0 + k * self.options.dt)
+                dm.update(segment_point(qa, qb, k, n))
+                if dm.any_within(margin):
+                    return False
+            return True
 
-def segment_samples(qa: np.ndarray, qb: np.ndarray, resolution: float) -> int:
-    """Number of samples (the end included, the start not) of a straight segment checked every
-    ``resolution`` (rad, infinity norm)."""
-    return max(1, int(np.ceil(np.max(np.abs(qb - qa)) / resolution)))
+        return samples_pass(n, block_ok, end_first=True, block=SCREEN_BLOCK)
 
 
 @njit(cache=True)
@@ -340,18 +336,3 @@ def warm_up() -> None:
     field.step(q, state)
     field.segment_is_free(q, q + 0.05, 0.01, margin=0.5)
     fields.repulsive(np.array([0.05]), 1.0, 0.1)
-
-
-def _bisection_order(n: int) -> list[int]:
-    """Indices 0..n-1, coarse to fine (midpoints first): collisions are found sooner."""
-    order: list[int] = [n - 1]
-    seen = {n - 1}
-    step = n
-    while step > 1:
-        step = max(1, step // 2)
-        for k in range(step - 1, n, step):
-            if k not in seen:
-                seen.add(k)
-                order.append(k)
-    return order
-

@@ -1,4 +1,4 @@
-"""A sampling-based baseline (OMPL RRTConnect) and a path shortcutter, on the exact geometry.
+"""A sampling-based baseline (OMPL RRTConnect) on the exact geometry.
 
 * :func:`plan_rrtconnect` plans in the robot's joint space with OMPL's RRTConnect. States are
   checked with :class:`apf3d.collision.validate.CollisionChecker` (exact meshes, environment and
@@ -11,9 +11,7 @@
   most of which never reach the solution; the solution's edges are then checked at
   ``resolution``, and an edge that fails there is planned again at ``resolution`` (its own
   RRTConnect between its two ends) and spliced in.
-* :func:`shortcut` shortens any joint path (an RRT path or an APF path of hundreds of small
-  steps): random shortcuts between two rows, then waypoint reduction. Segments are checked
-  midpoints first with an early exit.
+  With ``simplify`` the solution is shortened by :func:`apf3d.planning.shortcut.shortcut`.
 
 Determinism: :func:`plan_rrtconnect` seeds OMPL's global seed generator (``ompl.util.RNG``) before
 it builds anything, so every OMPL random generator it creates (state sampler, nearest-neighbour
@@ -22,7 +20,7 @@ first solution, so the same seed gives the same path whenever the problem is sol
 ``max_iterations``) before ``time_limit``; only a run cut by the wall-clock limit depends on timing.
 Give ``max_iterations`` (and a generous ``time_limit``) for a result that never depends on timing.
 
-Both handle static obstacles only (a moving obstacle raises InvalidParameter). OMPL
+It handles static obstacles only (a moving obstacle raises InvalidParameter). OMPL
 (``pip install ompl``, the ``apf3d[ompl]`` extra) is imported on first use.
 """
 
@@ -36,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from apf3d.collision.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
-from apf3d.exceptions import DimensionMismatch, InvalidParameter
+from apf3d.exceptions import InvalidParameter
+from apf3d.planning.shortcut import SUBDIVIDE_STEP, segment_is_free, shortcut, subdivide
 from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import PlanResult, PlanStatus
 from apf3d.robots.robot import Robot
@@ -47,234 +46,8 @@ SEARCH_RESOLUTION = 0.05
 #: Influence distance (m) of the distance model that fills ``PlanResult.clearance``: exact
 #: clearances below it, a (finite) lower bound above it.
 CLEARANCE_INFLUENCE = 0.5
-#: Before shortcutting, an RRTConnect path is subdivided so that no segment is longer than this
-#: (rad, infinity norm): the random shortcuts can then start and end inside long RRT edges.
-SUBDIVIDE_STEP = 0.1
 #: Random shortcut attempts made by :func:`plan_rrtconnect` when ``simplify`` is true.
 SHORTCUT_ITERATIONS = 200
-
-
-# ---------------------------------------------------------------------- path helpers
-def path_length(path: np.ndarray) -> float:
-    """Joint-space length of a path (rad): the sum of the Euclidean norms of its steps."""
-    path = np.asarray(path, dtype=float)
-    if path.ndim != 2:
-        raise DimensionMismatch(f"path must have shape (N, nq), got {path.shape}")
-    if len(path) < 2:
-        return 0.0
-    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-
-
-def _steps(delta: np.ndarray, resolution: float) -> int:
-    """Number of checks of a segment: the same formula as :func:`apf3d.validate_path`."""
-    return max(1, int(np.ceil(np.max(np.abs(delta)) / resolution - 1e-9)))
-
-
-@functools.lru_cache(maxsize=4096)
-def _bisection_order(n: int) -> tuple[int, ...]:
-    """Interior indices 1..n-1 of a segment of ``n`` steps, midpoints first (breadth first)."""
-    order: list[int] = []
-    intervals = [(0, n)]
-    while intervals:
-        nxt = []
-        for lo, hi in intervals:
-            if hi - lo < 2:
-                continue
-            mid = (lo + hi) // 2
-            order.append(mid)
-            nxt.append((lo, mid))
-            nxt.append((mid, hi))
-        intervals = nxt
-    return tuple(order)
-
-
-def segment_is_free(checker: CollisionChecker, qa: np.ndarray, qb: np.ndarray,
-                    resolution: float = RESOLUTION, end_first: bool = True) -> bool:
-    """True when the straight joint segment ``qa -> qb`` is collision-free.
-
-    The configurations checked are exactly those :func:`apf3d.validate_path` checks
-    for a path row ``qa`` followed by ``qb``: ``qa + (qb - qa) * (k / n)``, ``k = 1..n``, with
-    the same ``n``; ``qa`` itself is assumed free. They are visited midpoints first and the check
-    stops at the first collision; the end (``k = n``) comes first when ``end_first`` is true (a
-    sampled state, likely to collide), last otherwise (a path row, known to be free).
-    """
-    delta = qb - qa
-    n = _steps(delta, resolution)
-    order = _bisection_order(n)
-    ks = (n, *order) if end_first else (*order, n)
-    for k in ks:
-        if checker.first_collision(qa + delta * (k / n)) is not None:
-            return False
-    return True
-
-
-def subdivide(path: np.ndarray, max_step: float) -> np.ndarray:
-    """Insert rows on the straight segments so no step exceeds ``max_step`` (rad, inf norm)."""
-    path = np.asarray(path, dtype=float)
-    rows = [path[0]]
-    for i in range(1, len(path)):
-        delta = path[i] - path[i - 1]
-        n = max(1, int(np.ceil(np.max(np.abs(delta)) / max_step - 1e-9)))
-        rows.extend(path[i - 1] + delta * (k / n) for k in range(1, n))
-        rows.append(path[i])
-    return np.array(rows)
-
-
-# ---------------------------------------------------------------------- shortcutting
-def shortcut(
-    robot: Robot,
-    obstacles: Sequence[Obstacle] | Scene,
-    path: np.ndarray,
-    *,
-    seed: int = 0,
-    iterations: int = 200,
-    resolution: float = RESOLUTION,
-    checker: CollisionChecker | None = None,
-) -> np.ndarray:
-    """Shorten a collision-free joint path; the result is a subset of its rows.
-
-    1. Random shortcutting: ``iterations`` times, pick two rows ``i < j`` (``np.random``'s
-       ``default_rng(seed)``) and replace the rows between them by the straight segment when that
-       is collision-free and shorter.
-    2. Waypoint reduction: from the start, jump to the furthest row a free straight segment
-       reaches (doubling then bisection search), then one pass drops every remaining row whose
-       removal keeps the straight segment between its neighbours collision-free.
-
-    Every new segment is checked at exactly the configurations :func:`validate_path` checks at
-    ``resolution`` (exact geometry, environment and self collisions), midpoints first with an early
-    exit. The output is validated once more before it is returned, so it never fails
-    ``validate_path(robot, obstacles, out, resolution)``. The first and last rows are kept exactly.
-
-    Args:
-        robot: the robot.
-        obstacles: the obstacles, or a scene.
-        path: (N, nq) joint path (rad), collision-free at ``resolution``.
-        seed: seed of the random choices; the same seed gives the same output.
-        iterations: random shortcut attempts (0: waypoint reduction only).
-        resolution: maximum joint motion (rad) between two collision checks.
-        checker: a :class:`CollisionChecker` of this robot and these obstacles to reuse.
-
-    Returns:
-        The shortened (M, nq) path, ``M <= N``.
-
-    Raises:
-        InvalidParameter: bad arguments, a moving obstacle, or ``path`` itself is not
-            collision-free (the shortcut cannot make it valid).
-    """
-    path = _check_path(robot, path)
-    if resolution <= 0 or not np.isfinite(resolution):
-        raise InvalidParameter(f"resolution must be positive, got {resolution}")
-    if isinstance(iterations, bool) or not isinstance(iterations, int | np.integer) \
-            or iterations < 0:
-        raise InvalidParameter(f"iterations must be an integer >= 0, got {iterations!r}")
-    obs = obstacles.obstacles if isinstance(obstacles, Scene) else tuple(obstacles)
-    if any(o.is_moving for o in obs) or (checker is not None and checker.has_moving_obstacles):
-        raise InvalidParameter("shortcut handles static obstacles only (a moving obstacle "
-                               "makes a segment's validity depend on time)")
-    if checker is None:
-        checker = CollisionChecker(robot, obs)
-    rows = _drop_duplicates(path)
-    rows = _random_shortcuts(checker, rows, np.random.default_rng(seed), int(iterations),
-                             resolution)
-    rows = _reduce_waypoints(checker, _furthest_visible(checker, rows, resolution), resolution)
-    out = np.array(rows)
-    validation = checker.check_path(out, resolution)
-    if not validation.valid:
-        # By construction this only happens when the input path was not collision-free.
-        raise InvalidParameter(f"shortcut: the path is not collision-free "
-                               f"({validation.collision}); shortcut needs a valid path")
-    return out
-
-
-def _check_path(robot: Robot, path: np.ndarray) -> np.ndarray:
-    path = np.asarray(path, dtype=float)
-    if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
-        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {path.shape}")
-    if not np.all(np.isfinite(path)):
-        raise InvalidParameter("path has non-finite values")
-    return path
-
-
-def _drop_duplicates(path: np.ndarray) -> list[np.ndarray]:
-    """The rows, without repeats of the previous row (a zero step checks nothing new)."""
-    rows = [path[0].copy()]
-    for q in path[1:]:
-        if not np.array_equal(q, rows[-1]):
-            rows.append(q.copy())
-    if len(rows) == 1 and len(path) > 1:
-        rows.append(path[-1].copy())  # keep a (start, goal) pair for a zero-length path
-    return rows
-
-
-def _random_shortcuts(checker: CollisionChecker, rows: list[np.ndarray],
-                      rng: np.random.Generator, iterations: int, resolution: float
-                      ) -> list[np.ndarray]:
-    cum = _cumulative_length(rows)
-    for _ in range(iterations):
-        m = len(rows)
-        if m < 3:
-            break
-        i, j = (int(v) for v in rng.integers(0, m, size=2))
-        if i > j:
-            i, j = j, i
-        if j - i < 2:
-            continue
-        direct = float(np.linalg.norm(rows[j] - rows[i]))
-        if cum[j] - cum[i] - direct <= 1e-9 * max(1.0, direct):
-            continue  # already straight: nothing to gain
-        if segment_is_free(checker, rows[i], rows[j], resolution, end_first=False):
-            rows = rows[:i + 1] + rows[j:]
-            cum = _cumulative_length(rows)
-    return rows
-
-
-def _furthest_visible(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
-                      ) -> list[np.ndarray]:
-    """From each kept row, jump to the furthest row reachable by a free straight segment.
-
-    The furthest row is searched by doubling then bisection (O(log N) segment checks per kept
-    row, instead of one check per dropped row): cheap on APF paths of hundreds of rows.
-    Visibility is not monotonic, so this may keep a row the next pass can still drop.
-    """
-    out = [rows[0]]
-    a, last = 0, len(rows) - 1
-    while a < last:
-        good, bad, span = a + 1, None, 2  # a -> a + 1 is a segment of the input
-        while good < last:
-            k = min(a + span, last)
-            if not segment_is_free(checker, rows[a], rows[k], resolution, end_first=False):
-                bad = k
-                break
-            good, span = k, span * 2
-        if bad is not None:
-            while bad - good > 1:
-                mid = (good + bad) // 2
-                if segment_is_free(checker, rows[a], rows[mid], resolution, end_first=False):
-                    good = mid
-                else:
-                    bad = mid
-        out.append(rows[good])
-        a = good
-    return out
-
-
-def _reduce_waypoints(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
-                      ) -> list[np.ndarray]:
-    """One pass: drop each row whose neighbours are joined by a free straight segment."""
-    if len(rows) < 3:
-        return rows
-    out = [rows[0]]
-    for i in range(1, len(rows) - 1):
-        # rows[i] can go when out[-1] -> rows[i + 1] is free; out[-1] -> rows[i] is known free.
-        if not segment_is_free(checker, out[-1], rows[i + 1], resolution, end_first=False):
-            out.append(rows[i])
-    out.append(rows[-1])
-    return out
-
-
-def _cumulative_length(rows: list[np.ndarray]) -> np.ndarray:
-    steps = np.linalg.norm(np.diff(np.array(rows), axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
 
 
 # ---------------------------------------------------------------------- RRTConnect

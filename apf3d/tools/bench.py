@@ -22,7 +22,8 @@ from apf3d.problems.scene import load_any
 
 PLANNERS = ("apf", "hybrid", "rrtconnect")
 
-#: Resolution (rad) of the benchmark's own re-validation of every success.
+#: Resolution (rad) of the tools' own re-validation of every success (``apf3d bench`` and
+#: ``apf3d stress``): half of :data:`apf3d.collision.validate.RESOLUTION`, the planners'.
 RECHECK_RESOLUTION = 0.005
 
 

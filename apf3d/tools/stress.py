@@ -35,12 +35,10 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import Apf3dError, InvalidParameter
-from apf3d.tools.bench import map_ordered
+from apf3d.tools.bench import RECHECK_RESOLUTION, map_ordered
 
 #: Robots ``apf3d stress`` knows.
 ROBOTS = ("panda", "ur5", "planar3")
-#: Resolution (rad) of the independent re-validation of every success.
-RECHECK_RESOLUTION = 0.005
 #: Format tag of STRESS.json.
 FORMAT = "stress/1"
 #: Fraction of problems with an end-effector position goal instead of a joint goal.

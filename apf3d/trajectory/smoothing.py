@@ -4,7 +4,7 @@ A planned path (the APF's hundreds of small steps, or an RRT's few long edges) i
 only. :func:`make_trajectory` turns it into a :class:`~apf3d.trajectory.timing.Trajectory` a robot
 can execute:
 
-1. :func:`simplify`: :func:`apf3d.planning.rrtconnect.shortcut` (random shortcuts, then waypoint
+1. :func:`simplify`: :func:`apf3d.planning.shortcut.shortcut` (random shortcuts, then waypoint
    reduction, exact collision checks), repeated on the re-subdivided result while it keeps
    getting shorter; optionally a clearance margin on the planner's distance model.
 2. :func:`smooth`: every corner of the simplified polyline is rounded by a quadratic Bezier arc
@@ -32,34 +32,27 @@ arm faster than the URDF velocity and acceleration limits allow (``panda_thrown_
 on the planner clock, 1.49 s time-optimal at the full limits), and slowing down
 (``velocity_scale``) only moves the arm later into the ball.
 
-Run ``python -m apf3d.trajectory.smoothing FILE.json [...] --every 5`` to compare the processed APF
-paths with RRTConnect + shortcut on problem-set/1 files (see ``docs/trajectories.md``).
+``apf3d bench-trajectory FILE.json [...] --every 5`` (:mod:`apf3d.tools.trajectory_bench`)
+compares the processed APF paths with RRTConnect + shortcut on problem-set/1 files (see
+``docs/trajectories.md``).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
-import sys
-import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
-from apf3d.exceptions import Apf3dError, DimensionMismatch, InvalidParameter
-from apf3d.planning.rrtconnect import (
-    SUBDIVIDE_STEP,
-    path_length,
-    segment_is_free,
-    shortcut,
-    subdivide,
-)
+from apf3d.exceptions import Apf3dError, InvalidParameter
+from apf3d.geometry.paths import check_path, drop_duplicate_rows
+from apf3d.planning.shortcut import SUBDIVIDE_STEP, segment_is_free, shortcut, subdivide
 from apf3d.problems.scene import Obstacle, Scene
-from apf3d.result import PlanResult
+from apf3d.result import PlanResult, path_length
 from apf3d.robots.robot import Robot
 from apf3d.trajectory.timing import (
     DEFAULT_ACCELERATION_LIMITS,
@@ -73,10 +66,11 @@ __all__ = [
     "DEFAULT_CORNER_RADIUS",
     "FALLBACK_CLEARANCE",
     "MovingObstacleRetimingError",
+    "TrajectoryChoice",
     "TrajectoryError",
-    "compare_on_problems",
-    "format_comparison",
+    "choose_trajectory",
     "make_trajectory",
+    "resolve_acceleration_limits",
     "simplify",
     "smooth",
 ]
@@ -131,31 +125,6 @@ def _static_obstacles(scene: Scene | Sequence[Obstacle], what: str) -> tuple[Obs
     return obs
 
 
-def _check_path(robot: Robot, path: Any) -> np.ndarray:
-    try:
-        p = np.array(path, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidParameter("path must be a numeric (N, nq) array") from None
-    if p.ndim != 2 or p.shape[1] != robot.nq or len(p) == 0:
-        raise DimensionMismatch(f"path must have shape (N, {robot.nq}), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise InvalidParameter("path has non-finite values")
-    return p
-
-
-def _drop_duplicates(path: np.ndarray, tol: float = _DUPLICATE) -> np.ndarray:
-    keep = [0]
-    for i in range(1, len(path)):
-        if np.linalg.norm(path[i] - path[keep[-1]]) > tol:
-            keep.append(i)
-    if len(path) > 1 and keep[-1] != len(path) - 1:
-        if len(keep) > 1:
-            keep[-1] = len(path) - 1  # end exactly at the last row
-        else:
-            keep.append(len(path) - 1)
-    return path[keep]
-
-
 def _check_nonnegative(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer) \
             or not math.isfinite(float(value)) or value < 0:
@@ -166,7 +135,7 @@ def _check_nonnegative(name: str, value: Any) -> float:
 class _MarginChecker(CollisionChecker):
     """Exact collision checks, plus a planner-geometry clearance margin on new segments.
 
-    :func:`apf3d.planning.rrtconnect.segment_is_free` asks :meth:`first_collision` about every
+    :func:`apf3d.planning.shortcut.segment_is_free` asks :meth:`first_collision` about every
     configuration of a candidate segment; here a configuration also "collides" when the
     planner's distance model (:class:`apf3d.collision.distance.DistanceModel`, convex link geometry)
     puts it closer than ``margin`` to an obstacle. :meth:`check_path` (shortcut's final check
@@ -226,11 +195,10 @@ def simplify(
     rounds: int = SIMPLIFY_ROUNDS,
     resolution: float = RESOLUTION,
 ) -> np.ndarray:
-    """Shorten a collision-free path with :func:`apf3d.planning.rrtconnect.shortcut`.
+    """Shorten a collision-free path with :func:`apf3d.planning.shortcut.shortcut`.
 
-    Each round subdivides the current path (:data:`apf3d.planning.rrtconnect.SUBDIVIDE_STEP`, so
-    that
-    shortcuts can start and end inside long segments) and shortcuts it with seed
+    Each round subdivides the current path (:data:`apf3d.planning.shortcut.SUBDIVIDE_STEP`, so
+    that shortcuts can start and end inside long segments) and shortcuts it with seed
     ``seed + round``; rounds stop after ``rounds`` or when one shortens the path by less than
     :data:`SIMPLIFY_MIN_GAIN`. The same arguments give the same output.
 
@@ -261,7 +229,7 @@ def simplify(
         InvalidParameter: bad arguments, a moving obstacle, or ``path`` collides.
     """
     obstacles = _static_obstacles(scene, "simplify")
-    p = _check_path(robot, path)
+    p = check_path(path, robot.nq)
     margin = _check_nonnegative("clearance", clearance)
     if isinstance(rounds, bool) or not isinstance(rounds, int | np.integer) or rounds < 1:
         raise InvalidParameter(f"rounds must be an integer >= 1, got {rounds!r}")
@@ -361,7 +329,7 @@ def smooth(
         InvalidParameter: bad arguments, a moving obstacle, or ``path`` collides.
     """
     obstacles = _static_obstacles(scene, "smooth")
-    p = _drop_duplicates(_check_path(robot, path))
+    p = drop_duplicate_rows(check_path(path, robot.nq), _DUPLICATE, keep_pair=True)
     radius = _check_nonnegative("radius", radius)
     margin = _check_nonnegative("clearance", clearance)
     for name, v in (("resolution", resolution), ("spacing", spacing)):
@@ -422,7 +390,10 @@ def _assemble(p: np.ndarray, arcs: dict[int, np.ndarray]) -> tuple[np.ndarray, l
 
 
 # ---------------------------------------------------------------------- trajectory
-def _acceleration_limits(robot: Robot, acceleration_limits: Any) -> np.ndarray:
+def resolve_acceleration_limits(robot: Robot, acceleration_limits: Any = None) -> np.ndarray:
+    """``acceleration_limits`` (rad/s^2) as an array, or by default the robot's
+    :data:`~apf3d.trajectory.timing.DEFAULT_ACCELERATION_LIMITS` (InvalidParameter if it has
+    none)."""
     if acceleration_limits is not None:
         return np.asarray(acceleration_limits, dtype=float)
     if robot.name not in DEFAULT_ACCELERATION_LIMITS:
@@ -441,8 +412,8 @@ def _input_path(robot: Robot, result_or_path: Any) -> np.ndarray:
                 why += f", {r.validation.collision}"
             raise TrajectoryError(f"the plan is not a validated solution ({why}): "
                                   "nothing to time")
-        return _check_path(robot, r.path)
-    return _check_path(robot, result_or_path)
+        return check_path(r.path, robot.nq)
+    return check_path(result_or_path, robot.nq)
 
 
 def _timed_candidate(
@@ -506,17 +477,34 @@ def _static_candidates(
     return out
 
 
-def _make_trajectory(
+@dataclass(frozen=True, eq=False)
+class TrajectoryChoice:
+    """The trajectory :func:`make_trajectory` returns, with the candidate it was timed from.
+
+    Attributes:
+        trajectory: the validated trajectory.
+        stage: the candidate's name ("smoothed", "simplified", ..., "raw"; see
+            :func:`make_trajectory`).
+        path: the candidate's geometric (M, nq) path.
+    """
+
+    trajectory: Trajectory
+    stage: str
+    path: np.ndarray
+
+
+def choose_trajectory(
     robot: Robot, scene: Scene | Sequence[Obstacle], result_or_path: Any, *,
-    rate_hz: float, velocity_scale: float, acceleration_scale: float,
-    acceleration_limits: Any, simplify: bool, smooth: bool, seed: int, clearance: float,
-    corner_radius: float, resolution: float,
-) -> tuple[Trajectory, str, np.ndarray]:
-    """make_trajectory, also returning the stage used and its geometric path."""
+    rate_hz: float = 100.0, velocity_scale: float = 1.0, acceleration_scale: float = 1.0,
+    acceleration_limits: Any = None, simplify: bool = True, smooth: bool = True, seed: int = 0,
+    clearance: float = 0.0, corner_radius: float = DEFAULT_CORNER_RADIUS,
+    resolution: float = RESOLUTION,
+) -> TrajectoryChoice:
+    """:func:`make_trajectory` (the same arguments), also saying which candidate was timed."""
     obstacles = _obstacles(scene)
     path = _input_path(robot, result_or_path)
     vlim = robot.velocity_limit
-    alim = _acceleration_limits(robot, acceleration_limits)
+    alim = resolve_acceleration_limits(robot, acceleration_limits)
     if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float | np.floating) \
             or not math.isfinite(rate_hz) or rate_hz <= 0:
         raise InvalidParameter(f"rate_hz must be a positive number, got {rate_hz!r}")
@@ -551,7 +539,7 @@ def _make_trajectory(
                 log.warning("trajectory: fell back to the %s path (%s)", stage,
                             "; ".join(failures))
             log.info("trajectory: %s path, %.3f s", stage, traj.duration)
-            return traj, stage, geometric
+            return TrajectoryChoice(traj, stage, geometric)
         failures.append(f"{stage}: {reason}")
         log.info("trajectory: the %s path gives no valid trajectory: %s", stage, reason)
     if moving:
@@ -620,189 +608,12 @@ def make_trajectory(
             one at its own times (see the module docstring).
         InvalidParameter: bad arguments (e.g. unknown robot without ``acceleration_limits``).
     """
-    traj, _, _ = _make_trajectory(
+    return choose_trajectory(
         robot, scene, result_or_path, rate_hz=rate_hz, velocity_scale=velocity_scale,
         acceleration_scale=acceleration_scale, acceleration_limits=acceleration_limits,
         simplify=simplify, smooth=smooth, seed=seed, clearance=clearance,
-        corner_radius=corner_radius, resolution=resolution)
-    return traj
+        corner_radius=corner_radius, resolution=resolution).trajectory
 
 
 _simplify = simplify
 _smooth = smooth
-
-
-# ---------------------------------------------------------------------- measurement
-def compare_on_problems(
-    files: Sequence[str | Path],
-    *,
-    every: int = 10,
-    limit: int = 0,
-    time_limit: float = 5.0,
-    seed: int = 0,
-    rate_hz: float = 100.0,
-    progress: Callable[[str], None] | None = None,
-) -> list[dict[str, Any]]:
-    """APF + :func:`simplify` + :func:`smooth` against RRTConnect + shortcut, per problem.
-
-    For every ``every``-th problem of each file (the first ``limit`` of those if > 0): load
-    it
-    (invalid problems are skipped and reported), plan it with :func:`apf3d.plan` and with
-    :func:`apf3d.plan_rrtconnect` (``time_limit``, ``seed``), and for the problems
-    both solve measure the path lengths (rad) raw / simplified / simplified + smoothed and the
-    trajectory duration (s) of :func:`make_trajectory`; for RRTConnect the raw length, the
-    length after :func:`apf3d.planning.rrtconnect.shortcut` (what ``plan_rrtconnect(simplify=True)``
-    returns), the length after :func:`simplify` + :func:`smooth` instead, and the duration of
-    the shortcut path smoothed and timed by :func:`make_trajectory` (``simplify=False``).
-    """
-    from apf3d.planning.apf import plan
-    from apf3d.planning.rrtconnect import SHORTCUT_ITERATIONS, plan_rrtconnect
-    from apf3d.problems.scene import load_problem_entry
-
-    rows: list[dict[str, Any]] = []
-    for f in files:
-        n = _count(Path(f))
-        indices = list(range(0, n, max(1, int(every))))
-        if limit > 0:
-            indices = indices[:limit]
-        for i in indices:
-            row: dict[str, Any] = {"file": Path(f).stem, "index": i}
-            rows.append(row)
-            try:
-                scene = load_problem_entry(f, i)
-                row["name"] = scene.name
-                apf = plan(scene)
-                rrt = plan_rrtconnect(scene, time_limit=time_limit, seed=seed, simplify=False)
-            except Apf3dError as exc:
-                row["invalid"] = " ".join(str(exc).split())
-                if progress:
-                    progress(f"{row['file']}[{i}]: invalid ({row['invalid'][:60]})")
-                continue
-            row["apf_success"], row["rrt_success"] = bool(apf.success), bool(rrt.success)
-            if apf.success and rrt.success:
-                _measure(row, scene, apf, rrt, seed, rate_hz, SHORTCUT_ITERATIONS)
-            if progress:
-                progress(_progress_line(row))
-    return rows
-
-
-def _count(path: Path) -> int:
-    if path.suffix.lower() != ".json":
-        return 1
-    import json
-
-    return len(json.loads(path.read_text())["problems"])
-
-
-def _measure(row: dict[str, Any], scene: Scene, apf: PlanResult, rrt: PlanResult, seed: int,
-             rate_hz: float, shortcut_iterations: int) -> None:
-    robot, obs = scene.robot, scene.obstacles
-    t0 = time.perf_counter()
-    simp = simplify(robot, obs, apf.path, seed=seed)
-    smoothed = smooth(robot, obs, simp)
-    row["post_time_s"] = time.perf_counter() - t0
-    row["apf_raw"], row["apf_simplified"] = apf.path_length, path_length(simp)
-    row["apf_processed"] = path_length(smoothed)
-    row.update(_timing(robot, scene, apf.path, seed, rate_hz, simplify=True, prefix="apf"))
-    try:  # for reference: the raw APF path timed as it is (not re-validated)
-        row["apf_raw_duration"] = time_parameterize(
-            apf.path, robot.velocity_limit, _acceleration_limits(robot, None),
-            joint_names=robot.joint_names).duration
-    except TimeParameterizationError:  # pragma: no cover
-        row["apf_raw_duration"] = None
-    cut = shortcut(robot, obs, subdivide(rrt.path, SUBDIVIDE_STEP), seed=seed,
-                   iterations=shortcut_iterations)
-    row["rrt_raw"], row["rrt_shortcut"] = rrt.path_length, path_length(cut)
-    row["rrt_processed"] = path_length(smooth(robot, obs, simplify(robot, obs, rrt.path,
-                                                                    seed=seed)))
-    row.update(_timing(robot, scene, cut, seed, rate_hz, simplify=False, prefix="rrt"))
-
-
-def _timing(robot: Robot, scene: Scene, path: np.ndarray, seed: int, rate_hz: float, *,
-            simplify: bool, prefix: str) -> dict[str, Any]:
-    try:
-        traj, stage, _ = _make_trajectory(
-            robot, scene, path, rate_hz=rate_hz, velocity_scale=1.0, acceleration_scale=1.0,
-            acceleration_limits=None, simplify=simplify, smooth=True, seed=seed, clearance=0.0,
-            corner_radius=DEFAULT_CORNER_RADIUS, resolution=RESOLUTION)
-    except TrajectoryError as exc:
-        return {f"{prefix}_duration": None, f"{prefix}_stage": f"error: {exc}"}
-    return {f"{prefix}_duration": traj.duration, f"{prefix}_stage": stage}
-
-
-def _progress_line(row: dict[str, Any]) -> str:
-    head = f"{row['file']}[{row['index']}]: apf {row['apf_success']} rrt {row['rrt_success']}"
-    if "apf_processed" not in row:
-        return head
-    return (f"{head}  apf {row['apf_raw']:.2f} -> {row['apf_processed']:.2f} rad "
-            f"{row['apf_duration'] or float('nan'):.2f} s ({row['apf_stage']})  "
-            f"rrt {row['rrt_raw']:.2f} -> {row['rrt_shortcut']:.2f} rad "
-            f"{row['rrt_duration'] or float('nan'):.2f} s ({row['rrt_stage']})")
-
-
-def _median(rows: list[dict[str, Any]], key: str) -> float:
-    vals = [r[key] for r in rows if r.get(key) is not None]
-    return float(np.median(vals)) if vals else float("nan")
-
-
-def format_comparison(rows: list[dict[str, Any]]) -> str:
-    """Per-file and overall medians of :func:`compare_on_problems` rows, as a text table."""
-    head = (f"{'set':<18} {'run':>4} {'inv':>4} {'apf':>4} {'rrt':>4} {'both':>4} | "
-            f"{'apf raw':>8} {'simpl':>7} {'+smooth':>8} {'raw dur':>7} {'dur s':>6} | "
-            f"{'rrt raw':>8} {'shortc':>7} {'ours':>7} {'dur s':>6} | {'apf<=rrt':>8}")
-    lines = [head, "-" * len(head)]
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(r["file"], []).append(r)
-    for name, items in [*sorted(groups.items()), ("all", rows)]:
-        valid = [r for r in items if "invalid" not in r]
-        both = [r for r in valid if "apf_processed" in r]
-        shorter = sum(1 for r in both if r["apf_processed"] <= r["rrt_shortcut"] + 1e-9)
-        lines.append(
-            f"{name:<18} {len(items):>4} {len(items) - len(valid):>4} "
-            f"{sum(r['apf_success'] for r in valid):>4} {sum(r['rrt_success'] for r in valid):>4} "
-            f"{len(both):>4} | {_median(both, 'apf_raw'):>8.3f} "
-            f"{_median(both, 'apf_simplified'):>7.3f} {_median(both, 'apf_processed'):>8.3f} "
-            f"{_median(both, 'apf_raw_duration'):>7.2f} "
-            f"{_median(both, 'apf_duration'):>6.2f} | {_median(both, 'rrt_raw'):>8.3f} "
-            f"{_median(both, 'rrt_shortcut'):>7.3f} {_median(both, 'rrt_processed'):>7.3f} "
-            f"{_median(both, 'rrt_duration'):>6.2f} | {shorter:>4}/{len(both):<3}")
-    fallbacks = [r for r in rows if r.get("apf_stage") not in (None, "smoothed")
-                 or r.get("rrt_stage") not in (None, "smoothed")]
-    lines.append("")
-    lines.append("medians over the problems both planners solve: path lengths (rad); dur s: "
-                 "make_trajectory duration (s); raw dur: the raw APF path timed as it is; "
-                 "ours: RRTConnect + simplify + smooth (rad)")
-    lines.append(f"trajectories not from the smoothed path: {len(fallbacks)}"
-                 + "".join(f"\n  {r['file']}[{r['index']}]: apf {r.get('apf_stage')}, "
-                           f"rrt {r.get('rrt_stage')}" for r in fallbacks))
-    return "\n".join(lines)
-
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m apf3d.trajectory.smoothing FILE.json [...] [--every K]``: print the table."""
-    parser = argparse.ArgumentParser(prog="python -m apf3d.trajectory.smoothing",
-                                     description=(compare_on_problems.__doc__ or "").split("\n")[0])
-    parser.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
-    parser.add_argument("--every", type=int, default=10, help="every k-th problem per file")
-    parser.add_argument("--limit", type=int, default=0, help="at most N problems per file")
-    parser.add_argument("--time-limit", type=float, default=5.0, help="RRTConnect limit (s)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", help="also write the per-problem rows as JSON")
-    args = parser.parse_args(argv)
-    t0 = time.perf_counter()
-    rows = compare_on_problems(args.files, every=args.every, limit=args.limit,
-                               time_limit=args.time_limit, seed=args.seed,
-                               progress=lambda s: print(s, file=sys.stderr, flush=True))
-    print(format_comparison(rows))
-    print(f"wall time: {time.perf_counter() - t0:.0f} s")
-    if args.out:
-        from apf3d.result import write_json_atomic
-
-        write_json_atomic(args.out, rows)
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

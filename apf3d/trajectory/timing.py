@@ -87,6 +87,7 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import Apf3dError, DimensionMismatch, InvalidParameter
+from apf3d.geometry.paths import check_path, drop_duplicate_rows
 from apf3d.result import write_text_atomic
 
 __all__ = [
@@ -488,38 +489,9 @@ def _check_limits(name: str, limits: Any, nq: int) -> np.ndarray:
     return a
 
 
-def _check_path(path: Any) -> np.ndarray:
-    try:
-        p = np.array(path, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidParameter(f"path must be a numeric array of shape (N, nq): {exc}") from None
-    if p.ndim != 2 or p.shape[0] < 1 or p.shape[1] < 1:
-        raise DimensionMismatch(
-            f"path must have shape (N, nq) with N >= 1 and nq >= 1, got shape {p.shape}"
-        )
-    finite = np.isfinite(p)
-    if not np.all(finite):
-        i, j = (int(v) for v in np.argwhere(~finite)[0])
-        raise InvalidParameter(f"path must be finite, got path[{i}, {j}]={float(p[i, j])!r}")
-    return p
-
-
 # --------------------------------------------------------------------------------------------
 # Geometric path
 # --------------------------------------------------------------------------------------------
-
-
-def _remove_duplicates(path: np.ndarray, tol: float = _DUPLICATE_TOLERANCE) -> np.ndarray:
-    """Drop waypoints within ``tol`` of the previous kept one; keep the exact last waypoint."""
-    keep = [0]
-    for i in range(1, path.shape[0]):
-        if np.linalg.norm(path[i] - path[keep[-1]]) > tol:
-            keep.append(i)
-    if keep[-1] != path.shape[0] - 1:
-        # The last waypoint was a duplicate of the last kept one: end exactly at the goal.
-        if len(keep) > 1:
-            keep[-1] = path.shape[0] - 1
-    return path[keep]
 
 
 def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -744,7 +716,7 @@ def time_parameterize(
     TimeParameterizationError
         toppra is missing or found no parameterization.
     """
-    p = _check_path(path)
+    p = check_path(path)
     nq = p.shape[1]
     names = _check_joint_names(joint_names, nq)
     vlim = _check_limits("velocity_limits", velocity_limits, nq)
@@ -754,7 +726,7 @@ def time_parameterize(
     tol = _check_positive_scalar("max_deviation", max_deviation)
     step = _check_positive_scalar("grid_step", grid_step)
 
-    waypoints = _remove_duplicates(p)
+    waypoints = drop_duplicate_rows(p, _DUPLICATE_TOLERANCE)
     if waypoints.shape[0] == 1:
         return Trajectory.hold(waypoints[0], names)
 

@@ -45,6 +45,7 @@ import umsgpack
 from numpy.typing import ArrayLike
 
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+from apf3d.geometry.paths import check_path
 from apf3d.result import write_text_atomic
 
 with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.ioloop
@@ -230,14 +231,8 @@ def _check_times(t: ArrayLike | None, n: int) -> np.ndarray:
 
 
 def _check_path(model: pin.Model, q_path: ArrayLike) -> np.ndarray:
-    q = np.asarray(q_path, dtype=float)
-    if q.ndim == 1:
-        q = q[None, :]
-    if q.ndim != 2 or q.shape[1] != model.nq or q.shape[0] == 0:
-        raise DimensionMismatch(f"q_path must have shape (N>=1, nq={model.nq}), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise InvalidParameter("q_path contains NaN or infinite values")
-    return q
+    """``q_path`` as (N, nq) rows (a single configuration is one row)."""
+    return check_path([q_path] if np.ndim(q_path) == 1 else q_path, model.nq, "q_path")
 
 
 def _frame_indices(n: int, max_frames: int) -> np.ndarray:
