@@ -222,3 +222,25 @@ def test_cli_rejects_a_bad_rate_before_planning(tmp_path, capsys):
                  str(tmp_path / "t.json"), "--rate", "-1"])
     assert code == 2 and "--rate" in capsys.readouterr().err
     assert not (tmp_path / "t.json").exists()
+
+
+def test_cli_bench_trajectory_prints_the_table_and_writes_the_rows(tmp_path, capsys):
+    pytest.importorskip("ompl")
+    from apf3d.cli import main
+
+    out = tmp_path / "rows.json"
+    code = main(["bench-trajectory", str(SCENES / "panda_gap.toml"), "--every", "1",
+                 "--out", str(out)])
+    assert code == 0
+    captured = capsys.readouterr()
+    lines = captured.out.splitlines()
+    assert lines[0].split()[:6] == ["set", "run", "inv", "apf", "rrt", "both"]
+    gap = next(line for line in lines if line.startswith("panda_gap "))
+    assert gap.split()[:6] == ["panda_gap", "1", "0", "1", "1", "1"]
+    assert re.match(r"wall time: \d+ s$", lines[-1])
+    assert "panda_gap[0]: apf True rrt True" in captured.err
+    (row,) = json.loads(out.read_text())
+    assert row["file"] == "panda_gap" and row["index"] == 0
+    assert row["apf_processed"] <= row["apf_simplified"] <= row["apf_raw"]
+    assert row["rrt_shortcut"] <= row["rrt_raw"]
+    assert row["apf_duration"] > 0 and row["rrt_duration"] > 0
