@@ -26,7 +26,6 @@ collision-free.
 from __future__ import annotations
 
 import dataclasses
-import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -49,7 +48,6 @@ from apf3d.planning.potential import (  # noqa: F401
 from apf3d.problems.scene import Goal, Scene, out_of_bounds
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
 
-logger = logging.getLogger(__name__)
 
 # ---------------------------------------------------------------------- the planning loop
 @dataclass
@@ -400,7 +398,6 @@ class _Bidirectional:
     def __init__(self, forward: _Descent, backward: _Descent, opts: PlannerOptions) -> None:
         self.fwd, self.bwd, self.opts = forward, backward, opts
         self.last_gap = np.inf
-        self.joined = False
 
     @property
     def iterations(self) -> int:
@@ -447,7 +444,6 @@ class _Bidirectional:
             trace.add_unevaluated(qk)
         trace.segments.append(("connect", first, len(trace.path)))
         self._append_reverse(trace)
-        self.joined = True
 
     def _append_reverse(self, trace: _Trace) -> None:
         back = self.bwd.trace
@@ -466,7 +462,6 @@ class _Bidirectional:
         trace.truncate(-1)
         trace.segments.clear()
         self._append_reverse(trace)
-        self.joined = True
 
     @property
     def events(self) -> list[EscapeEvent]:

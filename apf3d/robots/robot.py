@@ -19,7 +19,6 @@ network access is needed.
 
 from __future__ import annotations
 
-import logging
 import math
 import os
 import sys
@@ -35,8 +34,6 @@ import pinocchio as pin
 
 from apf3d.exceptions import FrameNotFound, InvalidParameter, RobotNotFound
 from apf3d.geometry import meshes
-
-logger = logging.getLogger(__name__)
 
 EXAMPLE_ROBOTS = ("panda", "ur5", "planar3")
 
@@ -251,12 +248,6 @@ class Robot:
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
         return np.array(data.oMf[self.end_effector_id].translation)
-
-    def end_effector_pose(self, q: np.ndarray) -> pin.SE3:
-        """World pose of the end effector at configuration ``q``."""
-        data = self.model.createData()
-        pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
-        return pin.SE3(data.oMf[self.end_effector_id])
 
     def check_configuration(self, q: object, what: str = "q") -> np.ndarray:
         """Return ``q`` as a float array after checking its length, finiteness and limits.
