@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apf3d.collision.distance import _support_mask
+from apf3d.collision.distance import support_mask
 from apf3d.planning import fields
 
 RNG = np.random.default_rng(0)
@@ -90,7 +90,7 @@ def test_joint_moment_matches_frame_jacobians(panda):
         jac = pin.getJointJacobian(model, data, int(j), pin.LOCAL_WORLD_ALIGNED)
         jp = jac[:3] - pin.skew(p - placement.translation) @ jac[3:]
         expected += jp.T @ f
-    got = fields.joint_moment(np.asarray(data.J), _support_mask(model), np.array(points),
+    got = fields.joint_moment(np.asarray(data.J), support_mask(model), np.array(points),
                               forces, joints)
     np.testing.assert_allclose(got, expected, atol=1e-10)
 

@@ -5,21 +5,25 @@ zero-radius sphere per control point) and the obstacles are plain coal shapes wi
 ``coal.Transform3s``; nothing goes into a pinocchio ``GeometryModel``, whose construction costs
 O(n^2) per added object and made scenes with thousands of obstacles take minutes to set up.
 
+:class:`DistanceGeometry` is the part built once (shapes, bounds, pair tables; shareable),
+:class:`DistanceQuery` the per-step state on it (poses, warm starts, coal's transforms and
+functors), :class:`DistanceModel` a query on a geometry of its own.
+
 One step is one compiled kinematics pass, one compiled broad phase and one compiled narrow
 phase, with coal only for the pairs the compiled one leaves:
 
-1. :meth:`DistanceModel.update`: joint poses and joint Jacobians
-   (:class:`~apf3d.geometry.kinematics.Kinematics`: compiled for chains of 1-DoF joints, pinocchio
-   for any
-   other model);
-2. the broad phase (:func:`_broad_phase`, compiled with numba): every robot shape's bounding
-   sphere against every obstacle's oriented box grown by a radius; a pair that passes is refined
-   with a capsule around the link against the obstacle's bounding sphere (the larger of two lower
-   bounds is one too); only pairs whose bound is inside the influence distance go on, and the
-   smallest bound of the others is the clearance's lower bound;
-3. the nearest points of the pairs left: separated pairs through the compiled GJK of
-   :mod:`apf3d.geometry.gjk` (warm-started from each pair's last separation), pairs in contact or
-   penetrating, unsupported shapes and unconverged runs through coal (EPA for the depth).
+1. :meth:`DistanceQuery.update`: joint poses and joint Jacobians
+   (:class:`~apf3d.geometry.kinematics.Kinematics`: compiled for chains of 1-DoF joints,
+   pinocchio for any other model);
+2. the broad phase (:meth:`DistanceQuery.broad_phase`, compiled with numba): every robot
+   shape's bounding sphere against every obstacle's oriented box grown by a radius; a pair that
+   passes is refined with a capsule around the link against the obstacle's bounding sphere (the
+   larger of two lower bounds is one too); only pairs whose bound is inside the influence
+   distance go on, and the smallest bound of the others is the clearance's lower bound;
+3. the nearest points of the pairs left (:meth:`DistanceQuery.narrow_phase`): separated pairs
+   through the compiled GJK of :mod:`apf3d.geometry.gjk` (warm-started from each pair's last
+   separation), pairs in contact or penetrating, unsupported shapes and unconverged runs
+   through coal (EPA for the depth).
 
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
 ``dD/dq = n^T J_p`` with ``n`` the unit vector from ``o`` to ``p`` and ``J_p`` the point Jacobian.
@@ -31,6 +35,7 @@ that support ``j``, so ``v^T J_p = v^T Jv + (p x v)^T Jw`` on those columns.
 from __future__ import annotations
 
 import weakref
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import coal
@@ -39,7 +44,7 @@ import pinocchio as pin
 from numba import njit
 
 from apf3d.geometry import gjk
-from apf3d.geometry.kinematics import Kinematics, _forward
+from apf3d.geometry.kinematics import Kinematics, forward_chain
 from apf3d.options import CONTROL_POINT_MODES
 from apf3d.problems.scene import Obstacle
 from apf3d.robots.robot import Robot
@@ -103,126 +108,227 @@ class Contacts(NamedTuple):
         return float(min(env.min(), self.lower_bound)) if env.size else self.lower_bound
 
 
-class DistanceModel:
-    """The distance geometry of one robot in one scene, with its own pinocchio data.
+class BroadPhase(NamedTuple):
+    """The candidate pairs of one configuration (:meth:`DistanceQuery.broad_phase`).
 
-    Args:
-        robot: the robot.
-        obstacles: the obstacles.
-        mode: ``"nearest"`` (exact nearest point of every link to every obstacle) or ``"paper"``
-            (the paper's control points: joint origins, link midpoints, end effector).
-        influence_distance: Q* (m), pairs farther than this are not computed.
-        self_influence_distance: influence distance (m) of robot-robot pairs; 0 disables them.
+    Attributes:
+        pairs: (3, K) robot shape ``pairs[0, i]``; obstacle ``pairs[1, i]`` for the first
+            ``n_env`` pairs and robot shape ``pairs[1, i]`` after them; the pair index
+            ``pairs[2, i]`` (see :attr:`Contacts.pair`).
+        n_env: number of robot-obstacle pairs (they come first).
+        lower_bound: smallest lower bound (m) of the robot-obstacle pairs left out (inf if none).
+        used: the robot shapes in some pair.
+        world_rot: (S, 3, 3) world rotations of the robot shapes (set for ``used``).
+        world_trans: (S, 3) world positions of the robot shapes (set for ``used``).
     """
 
-    def __init__(
-        self,
-        robot: Robot,
-        obstacles: tuple[Obstacle, ...] | list[Obstacle],
-        mode: str = "nearest",
-        influence_distance: float = 0.1,
-        self_influence_distance: float = 0.02,
-    ) -> None:
+    pairs: np.ndarray
+    n_env: int
+    lower_bound: float
+    used: np.ndarray
+    world_rot: np.ndarray
+    world_trans: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class DistanceGeometry:
+    """The fixed part of the distances of one robot among one scene's obstacles: the shapes,
+    their bounds and the pair tables, built once (:meth:`build`) and shared by any number of
+    :class:`DistanceQuery` (the forward and the reverse descent, repeated runs).
+
+    Attributes:
+        robot: the robot.
+        obstacles: the obstacles (their shapes and motions; poses live in the queries).
+        mode: ``"nearest"`` or ``"paper"`` (see :class:`DistanceModel`).
+        influence_distance: Q* (m) of robot-obstacle pairs.
+        self_influence_distance: influence distance (m) of robot-robot pairs.
+        robot_shapes: coal shapes of the robot (one per link, or per control point).
+        robot_names: link or control point name of each robot shape.
+        robot_joint: (S,) parent joint of each robot shape.
+        robot_rows: (S, 23) per robot shape, in its joint frame: bounding sphere centre (0:3)
+            and radius (3), bounding capsule ends (4:7, 7:10) and radius (10), placement
+            rotation (11:20, row major) and translation (20:23); see :func:`_broad_phase`.
+        obstacle_shapes: coal shapes of the obstacles.
+        obstacle_local: (O, 3) centre of each obstacle's bound in the obstacle frame.
+        obstacle_rows: (O, 17) the obstacle rows of the broad phase before placement: bound
+            half extents (12:15) and radius (15), bounding-sphere radius around the centre
+            (16); the world rotation (0:9) and centre (9:12) are the queries'.
+        self_pairs: (K, 2) robot shapes checked against each other.
+        gjk_tables: :func:`apf3d.geometry.gjk.pack` of the robot shapes, then the obstacles.
+        support: (njoints, nv) :func:`support_mask` of the robot's model.
+        moving: indices of the moving obstacles.
+    """
+
+    robot: Robot
+    obstacles: tuple[Obstacle, ...]
+    mode: str
+    influence_distance: float
+    self_influence_distance: float
+    robot_shapes: tuple[coal.CollisionGeometry, ...]
+    robot_names: tuple[str, ...]
+    robot_joint: np.ndarray
+    robot_rows: np.ndarray
+    obstacle_shapes: tuple[coal.CollisionGeometry, ...]
+    obstacle_local: np.ndarray
+    obstacle_rows: np.ndarray
+    self_pairs: np.ndarray
+    gjk_tables: tuple[np.ndarray, np.ndarray, np.ndarray]
+    support: np.ndarray
+    moving: tuple[int, ...]
+
+    @classmethod
+    def build(cls, robot: Robot, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+              mode: str = "nearest", influence_distance: float = 0.1,
+              self_influence_distance: float = 0.02) -> DistanceGeometry:
+        """The geometry of ``robot`` among ``obstacles`` (arguments of :class:`DistanceModel`).
+
+        Raises:
+            ValueError: unknown ``mode``.
+        """
         if mode not in CONTROL_POINT_MODES:
             raise ValueError(f"unknown control point mode {mode!r}")
-        self.robot = robot
-        self.model = robot.model
-        self.influence_distance = float(influence_distance)
-        self.self_influence_distance = float(self_influence_distance)
-        self.obstacles = tuple(obstacles)
-        self.obstacle_names = tuple(o.name for o in self.obstacles)
-        self._moving = [k for k, o in enumerate(self.obstacles) if o.is_moving]
-        self.time = 0.0
-        self._set_robot(robot, mode)
-        self._set_obstacles(self.obstacles)
-        self._n_obs = len(self.obstacles)
-        self._n_env = len(self._rob_shapes) * self._n_obs
+        obstacles = tuple(obstacles)
+        rob_shapes, names, joints, rows, rob_table = _robot_part(robot, mode)
+        obs_shapes, local, obs_rows = _obstacle_part(obstacles)
         self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
-        self._self = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
+        return cls(
+            robot=robot, obstacles=obstacles, mode=mode,
+            influence_distance=float(influence_distance),
+            self_influence_distance=float(self_influence_distance),
+            robot_shapes=rob_shapes, robot_names=names, robot_joint=joints, robot_rows=rows,
+            obstacle_shapes=obs_shapes, obstacle_local=local, obstacle_rows=obs_rows,
+            self_pairs=np.array(self_pairs, dtype=np.int64).reshape(-1, 2),
+            gjk_tables=gjk.pack([rob_table, gjk.shape_table(list(obs_shapes))]),
+            support=support_mask(robot.model),
+            moving=tuple(k for k, o in enumerate(obstacles) if o.is_moving))
+
+    @property
+    def n_env(self) -> int:
+        """Number of robot-obstacle pairs (their pair indices come first)."""
+        return len(self.robot_shapes) * len(self.obstacles)
+
+    def pair_names(self, pair: int) -> tuple[str, str]:
+        """(robot link, obstacle or other link) names of a pair."""
+        pair = int(pair)
+        if pair < self.n_env:
+            s, o = divmod(pair, len(self.obstacles))
+            return self.robot_names[s], self.obstacles[o].name
+        a, b = self.self_pairs[pair - self.n_env]
+        return self.robot_names[a], self.robot_names[b]
+
+
+def _robot_part(robot: Robot, mode: str) -> tuple:
+    """(shapes, names, parent joints, broad-phase rows, GJK table) of the robot shapes."""
+    if mode == "paper":
+        items = [(coal.Sphere(0.0), cp.joint, pin.SE3(np.eye(3), cp.offset), cp.name)
+                 for cp in robot.control_points]
+    else:
+        items = [(shape, obj.parentJoint, obj.placement, link)
+                 for obj, shape, link in zip(robot.collision_model.geometryObjects,
+                                             robot.distance_shapes, robot.link_names,
+                                             strict=True)]
+    shapes = [shape for shape, _, _, _ in items]
+    rows = _robot_rows(robot, mode, [(s, p) for s, _, p, _ in items])
+    return (tuple(shapes), tuple(name for _, _, _, name in items),
+            np.array([j for _, j, _, _ in items], dtype=np.int64), rows,
+            _robot_table(robot, mode, shapes))
+
+
+def _obstacle_part(obstacles: tuple[Obstacle, ...]
+                   ) -> tuple[tuple[coal.CollisionGeometry, ...], np.ndarray, np.ndarray]:
+    """Coal shapes of the obstacles, their bounds' local centres and their unplaced rows (see
+    :attr:`DistanceGeometry.obstacle_rows`)."""
+    shapes = [o.convex_geometry() for o in obstacles]
+    n = len(obstacles)
+    local = np.zeros((n, 3))  # bound centre in the obstacle frame
+    halves, radii = np.zeros((n, 3)), np.zeros(n)
+    for k, (obs, shape) in enumerate(zip(obstacles, shapes, strict=True)):
+        halves[k], radii[k], local[k] = _obstacle_bound(obs, shape)
+    rows = np.zeros((n, 17))
+    rows[:, 12:15] = halves
+    rows[:, 15] = radii
+    rows[:, 16] = np.sqrt((halves * halves).sum(axis=1)) + radii
+    return tuple(shapes), local, rows
+
+
+class DistanceQuery:
+    """The per-step distances of one :class:`DistanceGeometry`: joint poses, obstacle poses,
+    GJK's warm starts, coal's transforms and functors.
+
+    One step: :meth:`update` (kinematics), then :meth:`contacts` (:meth:`broad_phase` then
+    :meth:`narrow_phase`), or :meth:`any_within` for a collision check.
+
+    Args:
+        geometry: the shapes and pair tables (shared, never changed).
+
+    Attributes:
+        geometry: the geometry.
+        time: the time (s) the moving obstacles are placed at.
+        compiled_pairs: separated pairs go through the compiled GJK
+            (:mod:`apf3d.geometry.gjk`), the others (and every pair when False) through coal.
+        support: (njoints, nv) the geometry's support mask.
+        kinematics: the :class:`~apf3d.geometry.kinematics.Kinematics` of the robot's model.
+        homogeneous: (nj, 4, 4) world poses of the joints at the last :meth:`update` (updated
+            in place).
+        jacobian: (6, nv) pinocchio's world-frame joint Jacobian ``data.J`` at the last
+            :meth:`update` (updated in place).
+        screening: :meth:`screen_segment` is available (compiled kinematics).
+    """
+
+    def __init__(self, geometry: DistanceGeometry) -> None:
+        g = self.geometry = geometry
+        self.robot, self.model, self.obstacles = g.robot, g.robot.model, g.obstacles
+        self.influence_distance = g.influence_distance
+        self.self_influence_distance = g.self_influence_distance
+        self.time = 0.0
+        self.compiled_pairs = True
+        self.support = g.support
+        self.kinematics = Kinematics(self.model)
+        self.homogeneous = self.kinematics.poses
+        self.jacobian = self.kinematics.jacobian
+        self.screening = self.kinematics.compiled
+        # the geometry's tables of every step, at hand
+        self._rob_shapes, self._obs_shapes = g.robot_shapes, g.obstacle_shapes
+        self._rob_joint, self._rob, self._self = g.robot_joint, g.robot_rows, g.self_pairs
+        self._n_s, self._n_env, self._gjk = len(g.robot_shapes), g.n_env, g.gjk_tables
+        n = len(g.obstacles)
+        self._rob_tf = [coal.Transform3s() for _ in range(self._n_s)]
+        self._obs_tf = [coal.Transform3s() for _ in range(n)]
+        #: world poses of the robot shapes (set per step), then of the obstacles
+        self._pose_rot = np.zeros((self._n_s + n, 3, 3))
+        self._pose_trans = np.zeros((self._n_s + n, 3))
+        #: the broad phase's obstacle rows (:attr:`DistanceGeometry.obstacle_rows`), placed
+        self._obs = g.obstacle_rows.copy()
         #: every pair's last separation (GJK's warm start), by pair index
         self._guesses = np.zeros((self._n_env + len(self._self), 3))
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self._functors: dict[int, coal.ComputeDistance] = {}
-        #: separated pairs go through the compiled GJK (:mod:`apf3d.geometry.gjk`), the others (and
-        #: every pair when False) through coal
-        self.compiled_pairs = True
-        self.support = _support_mask(robot.model)
-        self.kinematics = Kinematics(robot.model)
-        #: (nj, 4, 4) world poses of the joints at the last :meth:`update` (updated in place).
-        self.homogeneous = self.kinematics.poses
-        #: (6, nv) pinocchio's world-frame joint Jacobian ``data.J`` at the last :meth:`update`
-        #: (updated in place).
-        self.jacobian = self.kinematics.jacobian
-        #: :meth:`screen_segment` is available (compiled kinematics).
-        self.screening = self.kinematics.compiled
-
-    # ------------------------------------------------------------------ construction
-    def _set_robot(self, robot: Robot, mode: str) -> None:
-        """The robot shapes: coal geometry, parent joint, placement in the joint frame, bounds."""
-        if mode == "paper":
-            items = [(coal.Sphere(0.0), cp.joint, pin.SE3(np.eye(3), cp.offset), cp.name)
-                     for cp in robot.control_points]
-        else:
-            items = [(shape, obj.parentJoint, obj.placement, link)
-                     for obj, shape, link in zip(robot.collision_model.geometryObjects,
-                                                 robot.distance_shapes, robot.link_names,
-                                                 strict=True)]
-        self._rob_shapes = [shape for shape, _, _, _ in items]
-        self._robot_names = [name for _, _, _, name in items]
-        self._rob_joint = np.array([j for _, j, _, _ in items], dtype=np.int64)
-        self._rob_tf = [coal.Transform3s() for _ in items]
-        #: per robot shape, in its joint frame: bounding sphere centre (0:3) and radius (3),
-        #: bounding capsule ends (4:7, 7:10) and radius (10), placement rotation (11:20, row
-        #: major) and translation (20:23); see :func:`_broad_phase`.
-        self._rob = _robot_rows(robot, mode, [(s, p) for s, _, p, _ in items])
-        self._rob_table = _robot_table(robot, mode, self._rob_shapes)
-
-    def _set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
-        """Coal shapes and transforms of the obstacles, and their box-plus-radius bounds."""
-        self._obs_shapes = [o.convex_geometry() for o in obstacles]
-        self._obs_tf = [coal.Transform3s() for _ in obstacles]
-        n = len(obstacles)
-        self._obs_local = np.zeros((n, 3))  # bound centre in the obstacle frame
-        halves, radii = np.zeros((n, 3)), np.zeros(n)
-        for k, (obs, shape) in enumerate(zip(obstacles, self._obs_shapes, strict=True)):
-            halves[k], radii[k], self._obs_local[k] = _obstacle_bound(obs, shape)
-        #: per obstacle, in the world: rotation (0:9, row major), bound centre (9:12), bound half
-        #: extents (12:15) and radius (15), bounding-sphere radius around the centre (16)
-        n_s = len(self._rob_shapes)
-        #: :func:`apf3d.geometry.gjk.pack` of the robot shapes, then the obstacles
-        self._gjk = gjk.pack([self._rob_table, gjk.shape_table(self._obs_shapes)])
-        #: world poses of the robot shapes (set per step), then of the obstacles
-        self._pose_rot = np.zeros((n_s + n, 3, 3))
-        self._pose_trans = np.zeros((n_s + n, 3))
-        self._obs = np.zeros((n, 17))
-        self._obs[:, 12:15] = halves
-        self._obs[:, 15] = radii
-        self._obs[:, 16] = np.sqrt((halves * halves).sum(axis=1)) + radii
-        for k, obs in enumerate(obstacles):
+        for k, obs in enumerate(g.obstacles):
             self.place_obstacle(k, obs.placement)
 
     @property
     def has_moving_obstacles(self) -> bool:
         """True when some obstacle moves."""
-        return bool(self._moving)
+        return bool(self.geometry.moving)
 
     def set_time(self, t: float) -> None:
         """Move the moving obstacles to their poses at time ``t`` (s)."""
-        if not self._moving or t == self.time:
+        moving = self.geometry.moving
+        if not moving or t == self.time:
             return
         self.time = t
-        for k in self._moving:
+        for k in moving:
             self.place_obstacle(k, self.obstacles[k].placement_at(t))
 
     def place_obstacle(self, k: int, pose: pin.SE3) -> None:
         """Move obstacle ``k`` (index in the obstacle list) to the world pose ``pose``."""
         rot, trans = pose.rotation, pose.translation
         self._obs_tf[k].setTransform(rot, trans)
-        self._pose_rot[len(self._rob_shapes) + k] = rot
-        self._pose_trans[len(self._rob_shapes) + k] = trans
+        self._pose_rot[self._n_s + k] = rot
+        self._pose_trans[self._n_s + k] = trans
         self._obs[k, 0:9] = rot.ravel()
-        self._obs[k, 9:12] = rot @ self._obs_local[k] + trans
+        self._obs[k, 9:12] = rot @ self.geometry.obstacle_local[k] + trans
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
@@ -237,20 +343,27 @@ class DistanceModel:
         Call :meth:`update` first. ``within`` (m) replaces both influence distances (a small
         value makes a cheap collision check).
         """
-        return self._narrow_phase(*self._broad(within))
+        return self._nearest(*self._broad(within))
+
+    def broad_phase(self, within: float | None = None) -> BroadPhase:
+        """The first half of :meth:`contacts`: the candidate pairs at the configuration of the
+        last :meth:`update` (compiled, :func:`_broad_phase`)."""
+        return BroadPhase(*self._broad(within))
+
+    def narrow_phase(self, broad: BroadPhase) -> Contacts:
+        """The second half of :meth:`contacts`: the nearest points of the candidate pairs."""
+        return self._nearest(*broad)
 
     def _broad(self, within: float | None = None) -> tuple:
-        """The candidate pairs of :func:`_broad_phase` at the current configuration."""
         env = self.influence_distance if within is None else within
         limit = self.self_influence_distance if within is None else within
         return _broad_phase(self.homogeneous, self._rob_joint, self._rob, self._obs, self._self,
                             env, limit)
 
-    def _narrow_phase(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
-                      world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
-        """Coal's nearest points of the candidate pairs ``idx`` = (first, second, pair): robot
-        shape ``first[i]`` against obstacle ``second[i]`` (the first ``n_env``) or robot shape
-        ``second[i]``."""
+    def _nearest(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
+                 world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
+        """The nearest points of the candidate pairs ``idx`` (the fields of
+        :class:`BroadPhase`): compiled GJK for separated pairs, coal for the rest."""
         n = idx.shape[1]
         if n == 0:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
@@ -338,7 +451,7 @@ class DistanceModel:
     def _compiled_pairs(self, idx: np.ndarray, n_env: int, world_rot: np.ndarray,
                         world_trans: np.ndarray) -> tuple[np.ndarray, ...]:
         """:func:`apf3d.geometry.gjk.pair_distances` of the candidate pairs ``idx``."""
-        n_s = len(self._rob_shapes)
+        n_s = self._n_s
         self._pose_rot[:n_s] = world_rot
         self._pose_trans[:n_s] = world_trans
         return gjk.pair_distances(idx, n_env, n_s, self._pose_rot, self._pose_trans, *self._gjk,
@@ -352,28 +465,48 @@ class DistanceModel:
         (:meth:`any_within` would say False without a coal call). None when the kinematics
         are not compiled (the caller checks sample by sample).
         """
-        kin = self.kinematics
+        chain = self.kinematics.chain
         if not self.screening:
             return None
         return _screen_segment(np.asarray(qa, dtype=float), np.asarray(qb, dtype=float), n,
-                               np.asarray(samples, dtype=np.int64), kin._parent, kin._kind,
-                               kin._axis, kin._index, kin._placement, self._rob_joint,
+                               np.asarray(samples, dtype=np.int64), chain.parent, chain.kind,
+                               chain.axis, chain.index, chain.placement, self._rob_joint,
                                self._rob, self._obs, self._self, within)
 
-    # ------------------------------------------------------------------ names for messages
     def pair_names(self, pair: int) -> tuple[str, str]:
-        """(robot link, obstacle or other link) names of a pair."""
-        pair = int(pair)
-        if pair < self._n_env:
-            s, o = divmod(pair, self._n_obs)
-            return self._robot_names[s], self.obstacle_names[o]
-        a, b = self._self[pair - self._n_env]
-        return self._robot_names[a], self._robot_names[b]
+        """(robot link, obstacle or other link) names of a pair
+        (:meth:`DistanceGeometry.pair_names`)."""
+        return self.geometry.pair_names(pair)
+
+
+class DistanceModel(DistanceQuery):
+    """A :class:`DistanceQuery` on a geometry of its own: the distances of one robot in one
+    scene.
+
+    Args:
+        robot: the robot.
+        obstacles: the obstacles.
+        mode: ``"nearest"`` (exact nearest point of every link to every obstacle) or ``"paper"``
+            (the paper's control points: joint origins, link midpoints, end effector).
+        influence_distance: Q* (m), pairs farther than this are not computed.
+        self_influence_distance: influence distance (m) of robot-robot pairs; 0 disables them.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: tuple[Obstacle, ...] | list[Obstacle],
+        mode: str = "nearest",
+        influence_distance: float = 0.1,
+        self_influence_distance: float = 0.02,
+    ) -> None:
+        super().__init__(DistanceGeometry.build(robot, obstacles, mode, influence_distance,
+                                                self_influence_distance))
 
 
 def _robot_rows(robot: Robot, mode: str, items: list[tuple[coal.CollisionGeometry, pin.SE3]]
                 ) -> np.ndarray:
-    """The rows of ``DistanceModel._rob`` for (shape, placement) ``items``; the convex hulls'
+    """:attr:`DistanceGeometry.robot_rows` for (shape, placement) ``items``; the convex hulls'
     bounding capsules (an SVD each) are computed once per robot."""
     if mode == "nearest":
         cached = _ROBOT_ROWS.get(id(robot))
@@ -498,7 +631,7 @@ def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_li
 @njit(cache=True)
 def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
                  self_limit):  # pragma: no cover - compiled
-    """Candidate pairs of one configuration (``rob``, ``obs``: see ``DistanceModel``).
+    """Candidate pairs of one configuration (``rob``, ``obs``: see :class:`DistanceGeometry`).
 
     Returns (idx, n_env, lower, used, world_rot, world_trans): ``idx`` (3, K) holds robot shape
     ``idx[0, i]``, obstacle ``idx[1, i]`` for the first ``n_env`` pairs and robot shape
@@ -537,8 +670,8 @@ def _count_candidates(homogeneous, rob_joint, rob, obs, self_pairs, limit
 def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, rob_joint, rob,
                     obs, self_pairs, within):  # pragma: no cover - compiled
     """Per sample of the segment: the number of candidate pairs of :func:`_broad_phase` within
-    ``within``, with the poses of :func:`~apf3d.geometry.kinematics._forward` (the same arithmetic
-    as :meth:`DistanceModel.update` at the same ``q``)."""
+    ``within``, with the poses of :func:`~apf3d.geometry.kinematics.forward_chain` (the same
+    arithmetic as :meth:`DistanceQuery.update` at the same ``q``)."""
     count = np.zeros(samples.shape[0], np.int64)
     poses = np.empty((parent.shape[0], 4, 4))
     jac = np.empty((6, qa.shape[0]))
@@ -547,7 +680,7 @@ def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, ro
         t = (samples[j] + 1) / n
         for i in range(qa.shape[0]):
             q[i] = qa[i] + (qb[i] - qa[i]) * t
-        _forward(q, parent, kind, axis, index, placement, poses, jac)
+        forward_chain(q, parent, kind, axis, index, placement, poses, jac)
         count[j] = _count_candidates(poses, rob_joint, rob, obs, self_pairs, within)
     return count
 
@@ -555,7 +688,8 @@ def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, ro
 @njit(cache=True)
 def _capsule_bound(ax, ay, az, ux, uy, uz, uu, radius, b):  # pragma: no cover - compiled
     """A lower bound (m) of the distance between the capsule ``a + t u`` (t in [0, 1]) of
-    ``radius`` and the obstacle ``b`` (a row of ``DistanceModel._obs``): the larger of the
+    ``radius`` and the obstacle ``b`` (a placed row of
+    :attr:`DistanceGeometry.obstacle_rows`): the larger of the
     segment against the obstacle's bounding sphere and the segment's gaps to the obstacle's box
     along the box axes (every point of the segment is at least that far from the box)."""
     wx, wy, wz = b[9] - ax, b[10] - ay, b[11] - az
@@ -644,7 +778,7 @@ def point_rows(
 
     Args:
         jacobian: world-frame joint Jacobians (pinocchio's ``data.J`` after
-            ``computeJointJacobians``, or :attr:`DistanceModel.jacobian`), shape (6, nv).
+            ``computeJointJacobians``, or :attr:`DistanceQuery.jacobian`), shape (6, nv).
         support: (njoints, nv) mask of the joints that move each joint.
         points: world points (m), shape (P, 3).
         vectors: world vectors, shape (P, 3).
@@ -665,7 +799,7 @@ def point_jacobians(
     return lin * support[joints][:, None, :]
 
 
-def _support_mask(model: pin.Model) -> np.ndarray:
+def support_mask(model: pin.Model) -> np.ndarray:
     """(njoints, nv) boolean mask: column k moves joint j."""
     mask = np.zeros((model.njoints, model.nv))
     for j in range(1, model.njoints):

@@ -16,6 +16,8 @@ the tests compare both paths with ``computeJointJacobians`` to rounding.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pinocchio as pin
 from numba import njit
@@ -46,6 +48,41 @@ def _joint_axis(joint: pin.JointModel) -> tuple[int, np.ndarray] | None:
     return None
 
 
+@dataclass(frozen=True)
+class ChainArrays:
+    """A joint tree of 1-DoF joints as the arrays of :func:`forward_chain` (nj = njoints).
+
+    Attributes:
+        parent: (nj,) parent joint of each joint (the universe is its own parent, 0).
+        kind: (nj,) 0 for the universe, 1 revolute, 2 prismatic.
+        axis: (nj, 3) unit axis of each joint in its own frame.
+        index: (nj, 2) ``idx_q``, ``idx_v`` of each joint.
+        placement: (nj, 4, 4) joint placements in the parent frames.
+    """
+
+    parent: np.ndarray
+    kind: np.ndarray
+    axis: np.ndarray
+    index: np.ndarray
+    placement: np.ndarray
+
+    @classmethod
+    def of(cls, model: pin.Model, axes: list[tuple[int, np.ndarray]] | None) -> ChainArrays:
+        """The arrays of ``model`` with the (kind, axis) ``axes`` of its joints 1..nj-1
+        (:func:`_joint_axis`); None leaves kinds, axes, indices and placements at their
+        defaults."""
+        nj = model.njoints
+        kind = np.zeros(nj, dtype=np.int64)
+        axis = np.zeros((nj, 3))
+        index = np.zeros((nj, 2), dtype=np.int64)  # idx_q, idx_v
+        placement = np.tile(np.eye(4), (nj, 1, 1))
+        for j, item in enumerate(axes or (), start=1):
+            kind[j], axis[j] = item
+            index[j] = model.joints[j].idx_q, model.joints[j].idx_v
+            placement[j] = model.jointPlacements[j].homogeneous
+        return cls(np.array(list(model.parents), dtype=np.int64), kind, axis, index, placement)
+
+
 class Kinematics:
     """World joint poses ``(njoints, 4, 4)`` and Jacobian ``(6, nv)`` of ``model`` at ``q``.
 
@@ -55,6 +92,8 @@ class Kinematics:
     Attributes:
         compiled: True when the compiled kernel is used (every joint a supported 1-DoF joint).
         data: the pinocchio data of the fallback (the compiled path leaves it untouched).
+        chain: the :class:`ChainArrays` of the compiled kernel (meaningful when ``compiled``;
+            e.g. for a caller's own compiled loop over :func:`forward_chain`).
         poses: (njoints, 4, 4) world poses of the joints at the last :meth:`update` (the
             universe first); updated in place.
         jacobian: (6, nv) pinocchio's world-frame joint Jacobian ``data.J`` at the last
@@ -65,27 +104,18 @@ class Kinematics:
         self.model = model
         self.data = model.createData()
         axes = [_joint_axis(model.joints[j]) for j in range(1, model.njoints)]
-        self.compiled = all(a is not None for a in axes) and model.nq == model.nv
-        nj = model.njoints
-        self._parent = np.array(list(model.parents), dtype=np.int64)
-        self._kind = np.zeros(nj, dtype=np.int64)
-        self._axis = np.zeros((nj, 3))
-        self._index = np.zeros((nj, 2), dtype=np.int64)  # idx_q, idx_v
-        self._placement = np.tile(np.eye(4), (nj, 1, 1))
-        if self.compiled:
-            for j in range(1, nj):
-                kind, axis = axes[j - 1]  # type: ignore[misc]
-                self._kind[j], self._axis[j] = kind, axis
-                self._index[j] = model.joints[j].idx_q, model.joints[j].idx_v
-                self._placement[j] = model.jointPlacements[j].homogeneous
-        self.poses = np.tile(np.eye(4), (nj, 1, 1))
+        supported = [a for a in axes if a is not None]
+        self.compiled = len(supported) == len(axes) and model.nq == model.nv
+        self.chain = ChainArrays.of(model, supported if self.compiled else None)
+        self.poses = np.tile(np.eye(4), (model.njoints, 1, 1))
         self.jacobian = np.zeros((6, model.nv))
 
     def update(self, q: np.ndarray) -> None:
         """Joint poses and Jacobian at ``q`` (a configuration vector of the model)."""
         if self.compiled:
-            _forward(q, self._parent, self._kind, self._axis, self._index, self._placement,
-                     self.poses, self.jacobian)
+            chain = self.chain
+            forward_chain(q, chain.parent, chain.kind, chain.axis, chain.index, chain.placement,
+                          self.poses, self.jacobian)
             return
         pin.computeJointJacobians(self.model, self.data, q)
         self.poses[:] = [pose.homogeneous for pose in self.data.oMi.tolist()]
@@ -93,7 +123,8 @@ class Kinematics:
 
 
 @njit(cache=True)
-def _forward(q, parent, kind, axis, index, placement, poses, jac):  # pragma: no cover - compiled
+def forward_chain(q, parent, kind, axis, index, placement, poses,
+                  jac):  # pragma: no cover - compiled
     """Joint poses ``poses`` (nj, 4, 4) and pinocchio's ``data.J`` ``jac`` (6, nv), written in
     place, for 1-DoF joints.
 

@@ -77,9 +77,9 @@ def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str,
             t = [time.perf_counter()]
             dm.update(q)
             t.append(time.perf_counter())
-            broad = dm._broad()
+            broad = dm.broad_phase()
             t.append(time.perf_counter())
-            contacts = dm._narrow_phase(*broad)
+            contacts = dm.narrow_phase(broad)
             t.append(time.perf_counter())
             state = field.field_state(q, field._points(), contacts)
             field.step(q, state)
