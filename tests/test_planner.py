@@ -206,9 +206,9 @@ def test_compiled_field_equals_the_term_by_term_field(name):
     with_pairs = 0
     for _ in range(40):
         q = rng.uniform(robot.lower, robot.upper)
-        field.virtual_obstacles = []
+        field.escape.obstacles = []
         fast, points = field.evaluate(q)
-        field.virtual_obstacles = [(np.full(robot.nq, 1e3), 1e-6, 1.0)]
+        field.escape.obstacles = [(np.full(robot.nq, 1e3), 1e-6, 1.0)]
         slow = field.field_state(q, points, fast.contacts)
         np.testing.assert_allclose(fast.moment, slow.moment, rtol=1e-12, atol=1e-12)
         assert fast.potential == pytest.approx(slow.potential, rel=1e-12, abs=1e-15)

@@ -29,7 +29,7 @@ import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,7 +42,6 @@ from apf3d.planning.potential import (  # noqa: F401
     SCREEN_BLOCK,
     FieldState,
     PotentialField,
-    _bounded_step,
     warm_up,
 )
 from apf3d.problems.scene import Goal, Scene, out_of_bounds
@@ -216,6 +215,18 @@ def _resolve_options(scene: Scene, options: PlannerOptions | Mapping[str, Any] |
     return PlannerOptions.from_mapping(options, base)
 
 
+class _LineStep(NamedTuple):
+    """One try of :meth:`_Descent._line_step`: ``kind`` is ``"accepted"`` (``q``, ``state``,
+    ``points`` are the new row's), ``"backtrack"`` or ``"stalled"`` (they are the try's start);
+    ``scale`` is the next try's step scale."""
+
+    kind: str
+    scale: float
+    q: np.ndarray
+    state: FieldState
+    points: np.ndarray
+
+
 class _Descent:
     """The planning loop: descent, goal connection, local-minimum detection and escapes."""
 
@@ -241,7 +252,7 @@ class _Descent:
         """One iteration; a final status, or None to go on."""
         field = self.field
         if field.reached(self.q, self.state, self.points):
-            self._close("apf")
+            self.close("apf")
             _finish_at_goal(field, self.trace)
             return PlanStatus.REACHED
         if self._try_connect():
@@ -250,7 +261,7 @@ class _Descent:
         stuck, self.scale = self._advance(self.scale)
         if stuck is not None:
             if not self._escape(stuck):
-                self._close("apf")
+                self.close("apf")
                 return PlanStatus.STUCK
             self.scale = 1.0
         return None
@@ -266,34 +277,53 @@ class _Descent:
     def finish(self) -> PlanStatus:
         """Close the run at the iteration cap."""
         reached = self.field.reached(self.q, self.state, self.points)
-        self._close("apf")
+        self.close("apf")
         if reached:
             _finish_at_goal(self.field, self.trace)
         return PlanStatus.REACHED if reached else PlanStatus.MAX_ITERATIONS
 
     def _advance(self, scale: float) -> tuple[str | None, float]:
         """One iteration of eq. 22 with backtracking; returns (detection or None, new scale)."""
-        q_new = self.field.step(self.q, self.state, scale)
-        if np.max(np.abs(q_new - self.q)) < self.opts.stall_step and not self.field.dynamic:
-            return "moment", scale
-        self.field.set_time(self.row_time(len(self.trace.path)))
-        new_state, new_points = self.field.evaluate(q_new)
-        if new_state.potential > self.state.potential and not self.field.dynamic:
+        step = self._line_step((self.q, self.state, self.points), scale,
+                               self.row_time(len(self.trace.path)), not self.field.dynamic)
+        if step.kind != "accepted":
+            return ("moment" if step.kind == "stalled" else None), step.scale
+        self.q, self.state, self.points = step.q, step.state, step.points
+        self.trace.add(self.q, self.state)
+        kind = self.detector.update(self.q, self.state.goal_distance) if self.strategies else None
+        return kind, step.scale
+
+    def _line_step(self, here: tuple[np.ndarray, FieldState, np.ndarray], scale: float,
+                   t: float, monotone: bool) -> _LineStep:
+        """One try of the backtracking line search from ``here`` = (q, its field state, its
+        attraction points) with the step ``scale``, the new configuration evaluated at time
+        ``t`` (s).
+
+        With ``monotone``, a step shorter than ``stall_step`` stalls, and a step that raises
+        the potential backtracks (half the scale) or, already at :data:`MIN_STEP_SCALE`,
+        stalls; without it (moving obstacles) every step is taken. An accepted step doubles
+        the scale (up to 1). A step not accepted returns ``here``.
+        """
+        field = self.field
+        q, state, _ = here
+        q_new = field.step(q, state, scale)
+        if monotone and np.max(np.abs(q_new - q)) < self.opts.stall_step:
+            return _LineStep("stalled", scale, *here)
+        field.set_time(t)
+        new_state, new_points = field.evaluate(q_new)
+        if monotone and new_state.potential > state.potential:
             if scale <= MIN_STEP_SCALE:
                 # Even a step 64x shorter climbs: q sits at the bottom of a valley, the moment
                 # has vanished at the step resolution (criterion b).
-                return "moment", scale
-            return None, 0.5 * scale  # backtrack: the step overshot the valley
-        self.q, self.state, self.points = q_new, new_state, new_points
-        self.trace.add(self.q, self.state)
-        kind = self.detector.update(self.q, self.state.goal_distance) if self.strategies else None
-        return kind, min(1.0, 2.0 * scale)
+                return _LineStep("stalled", scale, *here)
+            return _LineStep("backtrack", 0.5 * scale, *here)  # the step overshot the valley
+        return _LineStep("accepted", min(1.0, 2.0 * scale), q_new, new_state, new_points)
 
     def row_time(self, row: int) -> float:
         """Planner-clock time (s) of a path row."""
         return row * self.opts.dt
 
-    def _close(self, name: str) -> None:
+    def close(self, name: str) -> None:
         """End the current segment (merged with the previous one of the same strategy)."""
         last = len(self.trace.path) - 1
         segs = self.trace.segments
@@ -307,7 +337,7 @@ class _Descent:
         if not _should_connect(self.field, self.state, self.last_try):
             return False
         self.last_try = self.state.goal_distance
-        self._close("apf")
+        self.close("apf")
         t0 = self.row_time(len(self.trace.path) - 1)
         return _connect(self.field, self.q, self.state.clearance, self.trace, t0,
                         self.opts.dt)
@@ -320,7 +350,7 @@ class _Descent:
             return False
         self._backtrack_if_worse()
         strategy = self.strategies[len(self.events) % len(self.strategies)]
-        self._close("apf")
+        self.close("apf")
         first = len(self.trace.path) - 1
         ctx = EscapeContext(self.field, self.q.copy(), self.rng, self._sub_descent,
                             min(opts.max_step, 0.01))
@@ -365,23 +395,19 @@ class _Descent:
         rows: list[np.ndarray] = []
         base = len(self.trace.path)
         field.set_time(self.row_time(base - 1))
-        state, _ = field.evaluate(q)
+        state, points = field.evaluate(q)
         scale = 1.0
         for _ in range(iterations):
-            q_new = field.step(q, state, scale)
-            if np.max(np.abs(q_new - q)) < self.opts.stall_step:
+            step = self._line_step((q, state, points), scale, self.row_time(base + len(rows)),
+                                   True)
+            if step.kind == "stalled":
                 break
-            field.set_time(self.row_time(base + len(rows)))
-            new_state, _ = field.evaluate(q_new)
-            if new_state.potential > state.potential:
-                if scale <= MIN_STEP_SCALE:
-                    break
-                scale *= 0.5
+            scale = step.scale
+            if step.kind == "backtrack":
                 continue
-            scale = min(1.0, 2.0 * scale)
-            q, state = q_new, new_state
+            q, state, points = step.q, step.state, step.points
             rows.append(q)
-            if field.virtual_target is not None and field.virtual_reached(q):
+            if field.escape.target is not None and field.virtual_reached(q):
                 break
         return rows
 
@@ -437,7 +463,7 @@ class _Bidirectional:
     def _join(self, n_checks: int) -> None:
         """Forward rows + the joining segment + the reverse rows backwards (ending at the goal)."""
         fwd, trace = self.fwd, self.fwd.trace
-        fwd._close("apf")
+        fwd.close("apf")
         first = len(trace.path) - 1
         qa, qb = fwd.q, self.bwd.q
         for qk in _segment_rows(fwd.field, qa, qb, n_checks)[:-1]:

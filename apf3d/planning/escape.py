@@ -40,15 +40,16 @@ from apf3d.options import ESCAPE_STRATEGIES
 
 
 class Field(Protocol):
-    """What a strategy needs of the planner's potential field (see planner.PotentialField)."""
+    """What a strategy needs of the planner's potential field
+    (:class:`~apf3d.planning.potential.PotentialField`)."""
 
     options: Any
     goal: Any
     lower: np.ndarray
     upper: np.ndarray
-    virtual_target: np.ndarray | None
-    virtual_gain: float
-    virtual_obstacles: list[tuple[np.ndarray, float, float]]
+    #: the escapes' terms (:class:`~apf3d.planning.potential.EscapeTerms`): ``target``,
+    #: ``gain``, ``obstacles``
+    escape: Any
 
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray]: ...
 
@@ -148,15 +149,15 @@ class VirtualTarget(Strategy):
         state, _ = field.evaluate(ctx.q)
         base = float(np.linalg.norm(state.moment))
         for target in self._targets(ctx):
-            field.virtual_target = target
+            field.escape.target = target
             # the paper's selection principle: the virtual point's pull must beat the local
             # gradient; with a conic field the pull is K d*, so scale K accordingly.
-            field.virtual_gain = max(field.options.attractive_gain,
-                                     3.0 * base / field.options.conic_distance)
+            field.escape.gain = max(field.options.attractive_gain,
+                                    3.0 * base / field.options.conic_distance)
             try:
                 rows = ctx.descend(ctx.q, self.iterations)
             finally:
-                field.virtual_target = None
+                field.escape.target = None
             if rows and np.max(np.abs(rows[-1] - ctx.q)) > 0.1:
                 return rows
         return []
@@ -176,7 +177,7 @@ class VirtualObstacle(Strategy):
 
     def run(self, ctx: EscapeContext) -> list[np.ndarray]:
         field = ctx.field
-        field.virtual_obstacles.append((ctx.q.copy(), self.radius, self.gain))
+        field.escape.obstacles.append((ctx.q.copy(), self.radius, self.gain))
         start = _free_kick(ctx, self.kick)
         if start is None:
             return []

@@ -81,7 +81,7 @@ def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str,
             t.append(time.perf_counter())
             contacts = dm.narrow_phase(broad)
             t.append(time.perf_counter())
-            state = field.field_state(q, field._points(), contacts)
+            state = field.field_state(q, field.attraction_points(), contacts)
             field.step(q, state)
             t.append(time.perf_counter())
             for k, name in enumerate(names):
