@@ -21,6 +21,7 @@ from conftest import SCENES
 
 from apf3d import load_scene, plan
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+from apf3d.viz import live
 from apf3d.viz import replay as viz
 
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
@@ -370,7 +371,7 @@ def test_local_bridge_listens_on_its_host_only(monkeypatch):
         "listen",
         lambda self, port, address=None, **kw: calls.append((port, address)),
     )
-    bridge_cls = viz._local_bridge_class()
+    bridge_cls = live._local_bridge_class()
     fake = bridge_cls.__new__(bridge_cls)  # no __init__: no socket is bound
     fake.host = "127.0.0.1"
     app = bridge_cls.make_app(fake)

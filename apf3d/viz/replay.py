@@ -1,14 +1,12 @@
-"""Meshcat-based visualisation: self-contained HTML replays and a local live viewer.
-
-This is the only apf3d module that imports meshcat.
+"""Meshcat-based visualisation: self-contained HTML replays, and the scene building the live
+viewer (:mod:`apf3d.viz.live`) shares.
 
 * :func:`record_html_from_model` records a robot motion into ONE static HTML file (viewer
   JavaScript and msgpack scene commands inlined, no server, no network access needed).
 * :func:`record_html` does it for an apf3d result in its scene (moving obstacles move on the
   planner clock, nearest-point segments optional), :func:`show_scene` for a scene alone.
-* :class:`LiveViewer` is a thin notebook helper around a meshcat server that listens on
-  127.0.0.1 only. Nothing is started before :meth:`LiveViewer.start` (or a first
-  :meth:`LiveViewer.show`).
+* :class:`~apf3d.viz.live.LiveViewer` (in :mod:`apf3d.viz.live`, also served here) is the
+  live viewer built on :func:`prepare_motion`, :func:`build_scene` and :func:`set_camera`.
 
 Replay pages read optional parameters from the URL hash or query string:
 ``#t=1.5`` pauses the animation at 1.5 s, ``#play=0`` keeps it paused at the start and
@@ -21,17 +19,11 @@ import base64
 import contextlib
 import html
 import io
-import ipaddress
 import json
 import math
 import os
 import re
-import select
 import struct
-import subprocess
-import sys
-import tempfile
-import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -54,8 +46,9 @@ with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.
     import meshcat.geometry as mg
     from pinocchio.visualize import MeshcatVisualizer
 
-__all__ = ["LiveViewer", "Obstacle", "fit_camera", "record_html", "record_html_from_model",
-           "sanitize_name", "show_scene"]
+__all__ = ["Obstacle", "SceneOptions", "build_scene", "fit_camera",
+           "prepare_motion", "record_html", "record_html_from_model", "sanitize_name",
+           "set_camera", "show_scene"]
 
 Obstacle = tuple[str, coal.CollisionGeometry, pin.SE3, Sequence[float]]
 """``(name, geometry, placement, rgba)``; ``rgba`` may also be an RGB triple."""
@@ -441,7 +434,7 @@ def _load_markers(vis: meshcat.Visualizer, motion: _Motion, goal, trail: bool, r
         vis[f"{ROOT}/ee_marker"].set_transform(pin.SE3(np.eye(3), motion.ee[0]).homogeneous)
 
 
-def _set_camera(vis: meshcat.Visualizer, target: np.ndarray, eye: np.ndarray) -> None:
+def set_camera(vis: meshcat.Visualizer, target: np.ndarray, eye: np.ndarray) -> None:
     """Camera through the scene tree: ``/Cameras/default`` at the origin, eye as a property.
 
     meshcat's orbit controls look at the world origin; a page script (or the user) moves
@@ -543,7 +536,10 @@ def _send_animation(vis: meshcat.Visualizer, clips: list[dict], play: bool) -> N
 
 
 @dataclass
-class _SceneOptions:
+class SceneOptions:
+    """What a scene shows besides the robot (:func:`build_scene`): obstacles, goal marker,
+    end-effector trail, nearest-point segments, obstacle motion, colours and playback."""
+
     obstacles: Sequence[Obstacle] = ()
     goal_position: ArrayLike | None = None
     trail: bool = True
@@ -557,8 +553,8 @@ class _SceneOptions:
     play: bool = True
 
 
-def _build_scene(
-    vis: meshcat.Visualizer, geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions
+def build_scene(
+    vis: meshcat.Visualizer, geometry_model: pin.GeometryModel, motion: _Motion, opt: SceneOptions
 ) -> np.ndarray:
     """Send the whole scene and its animation; return the world points to frame."""
     if opt.background is not None:
@@ -587,7 +583,7 @@ def _build_scene(
 
 
 def _framing_points(
-    geometry_model: pin.GeometryModel, motion: _Motion, opt: _SceneOptions
+    geometry_model: pin.GeometryModel, motion: _Motion, opt: SceneOptions
 ) -> np.ndarray:
     """World points the camera must see: robot over the path, obstacles, goal, trail."""
     pts = [
@@ -698,15 +694,22 @@ def _atomic_write(path: Path, text: str) -> None:
     write_text_atomic(path, text)
 
 
-def _prepare_motion(
+def prepare_motion(
     model: pin.Model,
     geometry_model: pin.GeometryModel,
     q_path: ArrayLike,
     t: ArrayLike | None,
     end_effector: str | None,
-    opt: _SceneOptions,
+    opt: SceneOptions,
     max_frames: int,
 ) -> _Motion:
+    """The checked, resampled motion (at most ``max_frames`` frames) of ``q_path`` for
+    :func:`build_scene`.
+
+    Raises:
+        DimensionMismatch: a bad path, times or goal position.
+        InvalidParameter: ``max_frames`` below 2.
+    """
     q = _check_path(model, q_path)
     times = _check_times(t, len(q))
     if opt.goal_position is not None:
@@ -776,264 +779,21 @@ def record_html_from_model(
         InvalidParameter: Non-finite values, decreasing times or invalid colours.
         FrameNotFound: ``end_effector`` is not a frame of ``model``.
     """
-    opt = _SceneOptions(
+    opt = SceneOptions(
         obstacles=list(obstacles), goal_position=goal_position, trail=trail,
         control_points=control_points, obstacle_placements=obstacle_placements,
         robot_color=robot_color, clearance_range=clearance_range, background=background,
         grid=grid,
     )  # fmt: skip
-    motion = _prepare_motion(model, geometry_model, q_path, t, end_effector, opt, max_frames)
+    motion = prepare_motion(model, geometry_model, q_path, t, end_effector, opt, max_frames)
     window = _RecordingWindow()
     vis = meshcat.Visualizer(window=window)
-    points = _build_scene(vis, geometry_model, motion, opt)
+    points = build_scene(vis, geometry_model, motion, opt)
     target, eye = fit_camera(points, camera_direction)
-    _set_camera(vis, target, eye)
+    set_camera(vis, target, eye)
     out = Path(out_path)
     _atomic_write(out, _render_page(title, window.commands, target, float(motion.times[-1])))
     return out
-
-
-# --------------------------------------------------------------------------- live viewer
-
-
-def _is_loopback(host: str) -> bool:
-    """``localhost`` or an IPv4 loopback address (meshcat's server cannot bind IPv6)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.IPv4Address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def _local_bridge_class() -> type:
-    """A meshcat ZMQ/websocket bridge whose web server listens on ``self.host`` only.
-
-    meshcat's own bridge binds its ZMQ socket to the host but calls ``app.listen(port)``
-    without an address, which makes tornado listen on every interface (0.0.0.0:7000).
-    """
-    import tornado.web
-    from meshcat.servers import zmqserver as zs
-
-    class _LocalApp(tornado.web.Application):
-        bind_address = "127.0.0.1"
-
-        def listen(self, port: int, address: str | None = None, **kwargs: Any):
-            return super().listen(port, address=self.bind_address, **kwargs)
-
-    class _LocalBridge(zs.ZMQWebSocketBridge):
-        def make_app(self) -> tornado.web.Application:
-            static = {"path": zs.VIEWER_ROOT, "default_filename": zs.VIEWER_HTML}
-            app = _LocalApp(
-                [
-                    (r"/static/(.*)", zs.StaticFileHandlerNoCache, static),
-                    (r"/", zs.WebSocketHandler, {"bridge": self}),
-                ]
-            )
-            app.bind_address = self.host
-            return app
-
-    return _LocalBridge
-
-
-def _serve_main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of the server subprocess: ``<host> [port]``; prints the two URLs."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    host = args[0] if args else "127.0.0.1"
-    port = int(args[1]) if len(args) > 1 and args[1] else None
-    bridge = _local_bridge_class()(host=host, port=port)
-    sys.stdout.write(f"zmq_url={bridge.zmq_url}\nweb_url={bridge.web_url}\n")
-    sys.stdout.flush()
-    with contextlib.suppress(KeyboardInterrupt):
-        bridge.run()
-
-
-class LiveViewer:
-    """A meshcat server on the local machine only, for notebooks and scripts.
-
-    Nothing starts at construction: :meth:`start` (called by :meth:`show` when needed)
-    launches the server as a subprocess that listens on ``host`` (127.0.0.1 by default,
-    not meshcat's 0.0.0.0), connects a meshcat client and exposes :attr:`url`.
-
-    Example:
-        >>> viewer = LiveViewer()  # doctest: +SKIP
-        >>> viewer.show(model, collision_model, q0, obstacles=obstacles)  # doctest: +SKIP
-        >>> viewer.animate(q_path)  # doctest: +SKIP
-        >>> viewer.close()  # doctest: +SKIP
-    """
-
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int | None = None,
-        *,
-        allow_remote: bool = False,
-        start_timeout: float = 20.0,
-    ) -> None:
-        """Configure (not start) the viewer.
-
-        Args:
-            host: Address the server listens on; must be ``localhost`` or an IPv4
-                loopback address unless ``allow_remote`` is set (IPv6 is not supported by
-                meshcat's server).
-            port: Web port; default the first free port from 7000.
-            allow_remote: Accept a non-loopback ``host`` (exposes the viewer on the network).
-            start_timeout: Seconds to wait for the server to announce its URLs.
-
-        Raises:
-            InvalidParameter: A non-loopback host without ``allow_remote``, or a bad port.
-        """
-        if not _is_loopback(host) and not allow_remote:
-            raise InvalidParameter(
-                f"host {host!r} is not a loopback address; pass allow_remote=True to expose it"
-            )
-        if port is not None and not 0 < int(port) < 65536:
-            raise InvalidParameter(f"port must be in 1..65535, got {port}")
-        self.host, self.port, self.start_timeout = host, port, float(start_timeout)
-        self._proc: subprocess.Popen[bytes] | None = None
-        self._log: Any = None
-        self._vis: meshcat.Visualizer | None = None
-        self._scene: tuple[pin.Model, pin.GeometryModel, _SceneOptions] | None = None
-        self.zmq_url: str | None = None
-        self.web_url: str | None = None
-
-    @property
-    def started(self) -> bool:
-        """Whether the server subprocess is running."""
-        return self._proc is not None and self._proc.poll() is None
-
-    @property
-    def url(self) -> str | None:
-        """The viewer's web URL once started."""
-        return self.web_url
-
-    def server_command(self) -> list[str]:
-        """The command line :meth:`start` runs (no server is started by calling this)."""
-        code = "from apf3d.viz.replay import _serve_main; _serve_main()"
-        return [sys.executable, "-u", "-c", code, self.host, str(self.port or "")]
-
-    def start(self) -> LiveViewer:
-        """Start the server subprocess and connect to it (no-op if already started)."""
-        if self.started:
-            return self
-        env = dict(os.environ)
-        pkg_parent = str(Path(__file__).resolve().parent.parent)
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [pkg_parent, env.get("PYTHONPATH")]))
-        self._log = tempfile.TemporaryFile()  # the server's stderr (websocket messages)
-        self._proc = subprocess.Popen(
-            self.server_command(), stdout=subprocess.PIPE, stderr=self._log,
-            env=env, start_new_session=True,
-        )  # fmt: skip
-        self.zmq_url, self.web_url = self._read_urls()
-        with contextlib.redirect_stdout(None):  # meshcat prints the URL
-            self._vis = meshcat.Visualizer(zmq_url=self.zmq_url)
-        return self
-
-    def _read_urls(self) -> tuple[str, str]:
-        """Read ``zmq_url=...`` and ``web_url=...`` from the server, within the timeout."""
-        assert self._proc is not None and self._proc.stdout is not None
-        fd, buf = self._proc.stdout.fileno(), b""
-        deadline = time.monotonic() + self.start_timeout
-        while buf.count(b"\n") < 2:
-            left = deadline - time.monotonic()
-            chunk = os.read(fd, 4096) if left > 0 and select.select([fd], [], [], left)[0] else b""
-            if not chunk:  # timeout or the server exited
-                log = self._server_log()
-                self.close()
-                raise RuntimeError(f"the meshcat server did not start: {log}")
-            buf += chunk
-        urls = dict(line.split("=", 1) for line in buf.decode().splitlines() if "=" in line)
-        return urls["zmq_url"], urls["web_url"]
-
-    def _server_log(self) -> str:
-        if self._log is None:
-            return ""
-        self._log.seek(0)
-        return self._log.read()[-2000:].decode("utf-8", "replace")
-
-    @property
-    def visualizer(self) -> meshcat.Visualizer:
-        """The connected :class:`meshcat.Visualizer` (starts the server if needed)."""
-        if self._vis is None or not self.started:
-            self.start()
-        assert self._vis is not None
-        return self._vis
-
-    def show(
-        self,
-        model: pin.Model,
-        geometry_model: pin.GeometryModel,
-        q: ArrayLike | None = None,
-        *,
-        obstacles: Sequence[Obstacle] = (),
-        goal_position: ArrayLike | None = None,
-        robot_color: Sequence[float] | None = None,
-    ) -> LiveViewer:
-        """(Re)load the robot at ``q`` (default neutral), the obstacles and the goal."""
-        vis = self.visualizer
-        vis[ROOT].delete()
-        q0 = pin.neutral(model) if q is None else q
-        opt = _SceneOptions(
-            obstacles=list(obstacles), goal_position=goal_position, trail=False,
-            robot_color=robot_color,
-        )  # fmt: skip
-        motion = _prepare_motion(model, geometry_model, q0, None, None, opt, MAX_FRAMES)
-        points = _build_scene(vis, geometry_model, motion, opt)
-        _set_camera(vis, *fit_camera(points, target=np.zeros(3)))  # orbit target = origin
-        self._scene = (model, geometry_model, opt)
-        return self
-
-    def animate(
-        self,
-        q_path: ArrayLike,
-        *,
-        t: ArrayLike | None = None,
-        end_effector: str | None = None,
-        trail: bool = True,
-        control_points: Sequence[Sequence[ControlSegment]] | None = None,
-        obstacle_placements: Sequence[Sequence[pin.SE3]] | None = None,
-        play: bool = True,
-    ) -> LiveViewer:
-        """Send ``q_path`` as a meshcat animation of the scene given to :meth:`show`."""
-        if self._scene is None:
-            raise InvalidParameter("call show(model, geometry_model, ...) before animate()")
-        model, geometry_model, shown = self._scene
-        opt = _SceneOptions(
-            obstacles=shown.obstacles, goal_position=shown.goal_position, trail=trail,
-            control_points=control_points, obstacle_placements=obstacle_placements,
-            robot_color=shown.robot_color, play=play,
-        )  # fmt: skip
-        motion = _prepare_motion(model, geometry_model, q_path, t, end_effector, opt, MAX_FRAMES)
-        vis = self.visualizer
-        vis[ROOT].delete()
-        _build_scene(vis, geometry_model, motion, opt)
-        return self
-
-    def close(self) -> None:
-        """Stop the server subprocess started by this viewer."""
-        proc, self._proc, self._vis = self._proc, None, None
-        if proc is not None and proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        if proc is not None and proc.stdout is not None:
-            proc.stdout.close()
-        if self._log is not None:
-            self._log.close()
-            self._log = None
-
-    def __enter__(self) -> LiveViewer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def __del__(self) -> None:
-        with contextlib.suppress(Exception):
-            self.close()
 
 
 # --------------------------------------------------------------------------- apf3d objects
@@ -1144,3 +904,13 @@ def show_scene(scene: Any, out_path: str | os.PathLike[str], *, visual: bool = F
         title=f"apf3d scene: {scene.name} ({robot.name})",
         obstacle_placements=_obstacle_placements(scene, times),
     )
+
+
+def __getattr__(name: str) -> Any:
+    """``LiveViewer`` moved to :mod:`apf3d.viz.live`; served here too (imported on first use:
+    live imports this module)."""
+    if name == "LiveViewer":
+        from apf3d.viz.live import LiveViewer
+
+        return LiveViewer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
