@@ -68,9 +68,9 @@ def _panda_capsules(samples: int, seed: int
     out = []
     for q in rng.uniform(robot.lower, robot.upper, size=(samples, robot.nq)):
         dm.update(q)
-        rob = dm._rob
-        a = world_points(dm.homogeneous, dm._rob_joint, np.ascontiguousarray(rob[:, 4:7]))
-        b = world_points(dm.homogeneous, dm._rob_joint, np.ascontiguousarray(rob[:, 7:10]))
+        rob, joint = dm.geometry.robot_rows, dm.geometry.robot_joint
+        a = world_points(dm.homogeneous, joint, np.ascontiguousarray(rob[:, 4:7]))
+        b = world_points(dm.homogeneous, joint, np.ascontiguousarray(rob[:, 7:10]))
         out.append((a, b, np.ascontiguousarray(rob[:, 10])))
     return robot, out
 
