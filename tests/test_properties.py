@@ -32,6 +32,7 @@ import struct
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
@@ -39,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, assume, event, example, given, settings
 from hypothesis import strategies as st
 
 import apf3d
@@ -53,8 +54,13 @@ ROOT = Path(__file__).resolve().parent.parent
 PER_EXAMPLE_S = 20.0  # hard alarm: a hang fails the example instead of blocking the suite
 
 
+# APF3D_HYPOTHESIS_RANDOM=1 turns derandomize off, so that ``--hypothesis-seed N`` picks the
+# examples (to check that the properties hold beyond the fixed examples of one hypothesis version)
+RANDOM = bool(os.environ.get("APF3D_HYPOTHESIS_RANDOM"))
+
+
 def _settings(n: int, deadline_s: float = 10.0) -> settings:
-    return settings(max_examples=n, deadline=timedelta(seconds=deadline_s), derandomize=True,
+    return settings(max_examples=n, deadline=timedelta(seconds=deadline_s), derandomize=not RANDOM,
                     database=None, print_blob=False,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                            HealthCheck.data_too_large])
@@ -146,6 +152,19 @@ def panda_scene() -> dict[str, Any]:
 
 
 BASES = {"planar": planar_scene, "planar_pos": planar_position_scene, "panda": panda_scene}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile (fresh clone) or load the planner's numba kernels before the first example: the
+    first plan of a cold cache takes 15-45 s, past the examples' deadline and alarm."""
+    from apf3d.planning.potential import warm_up
+
+    warm_up()
+    for make in BASES.values():
+        data = make()
+        data["obstacles"] = [o for o in data["obstacles"] if o["type"] != "mesh"]
+        plan(scene_from_dict(data), {"max_iterations": 15})
 
 
 @pytest.fixture(scope="module")
@@ -298,9 +317,19 @@ def check_scene_error(exc: SceneError, path: Path, mutations: list[tuple] | None
     if mutations is not None:  # the TOML parsed: the error must name a key
         assert exc.key, exc
         tops = {str(p[0]) for p, _ in mutations}
-        top = re.split(r"[.\[]", exc.key)[0]
+        top = top_key(exc.key)
         # a new robot changes nq (start, goal) and a new robot table can be invalid itself
         assert top in tops or "robot" in tops, (exc.key, mutations)
+
+
+_FIRST_KEY = re.compile(r'"(?:[^"\\]|\\.)*"|[A-Za-z0-9_-]*')
+
+
+def top_key(key: str) -> str:
+    """The first key of an error's key path (``"a.b".radius`` -> ``a.b``): the loader writes a
+    key that is not a bare TOML key as a TOML basic string, so TOML reads it back."""
+    first = _FIRST_KEY.match(key).group()  # type: ignore[union-attr]
+    return next(iter(tomllib.loads(f"{first} = 0"))) if first.startswith('"') else first
 
 
 def check_result(scene: Scene, result: apf3d.PlanResult) -> None:
@@ -338,7 +367,7 @@ def load_or_check_error(path: Path, mutations: list[tuple], by_key: bool = False
     try:
         scene = load_scene(path)
     except SceneError as exc:
-        event(f"SceneError at {re.split(r'[.[]', exc.key or '-')[0]}" if by_key
+        event(f"SceneError at {top_key(exc.key or '-')}" if by_key
               else "SceneError")
         check_scene_error(exc, path, mutations)
         return None
@@ -346,8 +375,17 @@ def load_or_check_error(path: Path, mutations: list[tuple], by_key: bool = False
     return scene
 
 
+def _with_key(base: str, table: tuple, key: str) -> tuple[dict[str, Any], list[tuple]]:
+    data = BASES[base]()
+    _get(data, table)[key] = 1.0
+    return data, [((*table, key), 1.0)]
+
+
 @_settings(100)
 @given(case=mutated_scenes())
+@example(case=_with_key("planar", (), "."))  # hypothesis 6.1xx drew this one: `.: unknown key`
+@example(case=_with_key("panda", ("obstacles", 0), "a.b"))
+@example(case=_with_key("planar", ("goal",), "[0]"))
 def test_mutated_scene_files_raise_scene_errors(scene_dir: Path, case: tuple) -> None:
     data, mutations = case
     path = write_scene(scene_dir, data)
@@ -1262,3 +1300,27 @@ def test_atomic_write_to_devices_and_other_files(tmp_path: Path, planar: Scene) 
     assert dangling.is_symlink() and (tmp_path / "new.json").read_text() == "NEW"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dangling.json", "fifo", "new.json",
                                                           "sock"]
+
+
+@pytest.mark.parametrize(("base", "table", "key", "named"), [
+    ("panda", (), ".", '"."'), ("panda", (), "a.b", '"a.b"'), ("panda", (), "", '""'),
+    ("panda", (), 'say "hi"', r'"say \"hi\""'), ("panda", (), "colour", "colour"),
+    ("panda", ("goal",), "q.x", 'goal."q.x"'),
+    ("panda", ("obstacles", 1), "a[0]", 'obstacles[1]."a[0]"'),
+    ("panda", ("obstacles", 1), "x-y_2", "obstacles[1].x-y_2"),
+    ("panda", ("robot", "locked_joints"), "a.b", 'robot.locked_joints."a.b"'),
+    ("planar", ("planner",), "a b", 'planner."a b"'),
+], ids=["dot", "dotted", "empty", "quotes", "bare", "nested", "bracket", "bare-nested",
+        "locked-joint", "planner-option"])
+def test_error_keys_are_quoted_like_toml(scene_dir: Path, base: str, table: tuple, key: str,
+                                         named: str) -> None:
+    """A key that is not a bare TOML key is named as TOML writes it, so the name is unambiguous
+    and ``tomllib`` reads it back; ordinary keys are named as before."""
+    data = BASES[base]()
+    _get(data, table)[key] = "x"  # not a number: a locked joint's value is checked first
+    path = write_scene(scene_dir, data)
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    assert info.value.key == named, info.value
+    assert str(info.value).startswith(f"{path}: {named}: "), info.value
+    assert top_key(info.value.key) == (str(table[0]) if table else key)

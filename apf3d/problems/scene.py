@@ -332,7 +332,23 @@ class _Ctx:
 
 
 def _join(prefix: str, key: str) -> str:
+    """``prefix.key``, the key quoted the way TOML writes it unless it is a bare key."""
+    key = _toml_key(key)
     return f"{prefix}.{key}" if prefix else key
+
+
+_BARE_KEY_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n",
+                 "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_key(key: str) -> str:
+    """``key`` as TOML writes it: bare (``radius``) or a basic string (``"a.b"``, ``"."``)."""
+    if key and _BARE_KEY_CHARS.issuperset(key):
+        return key
+    chars = (_TOML_ESCAPES.get(c) or (f"\\u{ord(c):04X}" if ord(c) < 0x20 or ord(c) == 0x7F
+                                      else c) for c in key)
+    return '"' + "".join(chars) + '"'
 
 
 def _read_file(path: Path, kind: str) -> dict[str, Any]:
@@ -385,7 +401,7 @@ def _robot(ctx: _Ctx, spec: Any, key: str) -> Robot:
     if locked is not None:
         if not isinstance(locked, Mapping):
             raise ctx.error(_join(key, "locked_joints"), "must be a table joint name -> value")
-        spec["locked_joints"] = {str(k): ctx.number(v, _join(key, f"locked_joints.{k}"))
+        spec["locked_joints"] = {str(k): ctx.number(v, _join(_join(key, "locked_joints"), str(k)))
                                  for k, v in locked.items()}
     try:
         return _cached_robot(json.dumps(spec, sort_keys=True))
@@ -644,7 +660,7 @@ def _planner_table(ctx: _Ctx, value: Any, key: str) -> dict[str, Any]:
         PlannerOptions.from_mapping(value)
     except Apf3dError as exc:
         bad = next((k for k in value if k not in PlannerOptions.__dataclass_fields__), None)
-        raise ctx.error(f"{key}.{bad}" if bad else key, str(exc)) from exc
+        raise ctx.error(_join(key, str(bad)) if bad else key, str(exc)) from exc
     return dict(value)
 
 
