@@ -7,9 +7,12 @@ traceback).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
+import stat
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -37,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", help="scene file (.toml)")
     p.add_argument("--out", help="write the result as JSON")
     p.add_argument("--html", help="write a self-contained HTML replay")
-    p.add_argument("--plot", help="write a PNG figure of the run (needs matplotlib)")
+    p.add_argument("--plot", help="write a PNG figure of the run (needs matplotlib: "
+                                   "apf3d[plot])")
     p.add_argument("--visual", action="store_true", help="replay with the visual meshes")
     p.add_argument("--control-points", action="store_true",
                    help="draw the nearest-point segments in the replay")
@@ -46,13 +50,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory", metavar="OUT.json",
                    help="write the executable trajectory (simplified, smoothed, time-optimal "
                         "within the joint limits, re-validated) sampled at --rate; with --html "
-                        "the replay plays it in real time")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
-                   help="sampling rate of --trajectory (default 100 Hz)")
+                        "the replay plays it in real time (needs toppra: apf3d[trajectory])")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="sampling rate of --trajectory (default 100 Hz; only with --trajectory)")
 
     b = sub.add_parser("bench", help="run problem-set/1 files and TOML scenes")
     b.add_argument("files", nargs="+")
-    b.add_argument("--planner", default="apf", help="planner(s), comma-separated")
+    b.add_argument("--planner", default="apf",
+                   help="planner(s), comma-separated: apf, hybrid, rrtconnect (hybrid and "
+                        "rrtconnect need OMPL: apf3d[ompl])")
     b.add_argument("--workers", type=int, default=1)
     b.add_argument("--out", help="write BENCH.json")
     b.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
@@ -68,22 +74,26 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--control-points", default="nearest", choices=["nearest", "paper"])
     f.add_argument("--out", help="write PROFILE.json")
 
-    m = sub.add_parser("import-mbm", help="convert MotionBenchMaker YAML problems")
+    m = sub.add_parser("import-mbm",
+                       help="convert MotionBenchMaker YAML problems (needs pyyaml: apf3d[mbm])")
     m.add_argument("source", help="archive (.tar.bz2/.tar.gz/.tar) or directory")
     m.add_argument("out_dir")
 
-    sh = sub.add_parser("show", help="render a scene (start and goal poses) without planning")
+    sh = sub.add_parser("show", help="render a scene (start and goal poses) without planning "
+                                     "into an HTML file (--html OUT.html, required)")
     sh.add_argument("scene")
-    sh.add_argument("--html", required=True, help="HTML file to write")
+    sh.add_argument("--html", required=True, help="HTML file to write (required)")
     sh.add_argument("--visual", action="store_true", help="visual meshes instead of collision")
 
-    fg = sub.add_parser("figure", help="the paper's figures for a scene (Fig. 1/5, 3/4, 6-8)")
+    fg = sub.add_parser("figure", help="the paper's figures for a scene (Fig. 1/5, 3/4, 6-8; "
+                                       "needs matplotlib: apf3d[plot])")
     fg.add_argument("scene")
     fg.add_argument("--out", required=True, help="PNG file")
     fg.add_argument("--kind", default="run", choices=["run", "cspace", "potentials", "result"],
-                    help="run: end-effector trajectory and arm sweep (Fig. 6-8, planar); cspace: "
-                         "C-space obstacle map with the path (Fig. 1, 5); potentials: the "
-                         "potential surfaces (Fig. 3, 4); result: clearance/potential/joints")
+                    help="run: end-effector trajectory and arm sweep (Fig. 6-8, planar3 only); "
+                         "cspace: C-space obstacle map of joints 1-2 with the path (Fig. 1, 5); "
+                         "potentials: the potential surfaces in the arm's plane (Fig. 3, 4, "
+                         "planar3 only); result: clearance/potential/joints")
     fg.add_argument("--resolution", type=int, default=120, help="grid cells per axis")
 
     st = sub.add_parser("stress", help="plan random scenes and re-check every success")
@@ -113,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
                 "stress": _stress}
     try:
+        _check_arguments(args)
+        _say_if_compiling(args)
         return int(handlers[args.command](args))
     except Apf3dError as exc:
         sys.stderr.write(f"apf3d: error: {_one_line(exc)}\n")
@@ -148,28 +160,132 @@ def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _check_writable(path: str | None) -> None:
+#: The optional modules: import name -> (distribution, the apf3d extra that installs it).
+_OPTIONAL = {"toppra": ("toppra", "trajectory"), "matplotlib": ("matplotlib", "plot"),
+             "ompl.geometric": ("ompl", "ompl"), "yaml": ("pyyaml", "mbm")}
+#: The modules holding the planner's numba kernels (compiled on first use, cached on disk).
+_KERNEL_MODULES = ("apf3d.geometry.kinematics", "apf3d.geometry.gjk", "apf3d.collision.distance",
+                   "apf3d.planning.fields", "apf3d.planning.potential")
+_PLANNING_COMMANDS = {"plan", "bench", "profile", "figure", "stress"}
+#: The figure kinds that draw the z = 0 plane of the planar arm (the others work for any arm).
+_PLANAR_KINDS = ("run", "potentials")
+
+
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Everything that can be checked before planning: option combinations, the optional
+    modules the options need, and that every output path can be written.
+
+    Raises:
+        InvalidParameter: the first problem found, naming the option or the path as given.
+    """
     from apf3d.exceptions import InvalidParameter
 
-    if path is None:
+    if args.command == "plan" and args.rate is not None:
+        if not args.trajectory:
+            raise InvalidParameter("--rate needs --trajectory (it is the trajectory's sampling "
+                                   "rate)")
+        if not (args.rate > 0 and args.rate < float("inf")):
+            raise InvalidParameter(f"--rate must be a positive number of Hz, got {args.rate}")
+    for module, option in _needed_modules(args):
+        _require(module, option)
+    for path in _output_paths(args):
+        _check_writable(path)
+
+
+def _needed_modules(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """(module, the option that needs it) for the optional modules this command will import."""
+    needs: list[tuple[str, str]] = []
+    if args.command == "plan":
+        needs += [("toppra", "--trajectory")] if args.trajectory else []
+        needs += [("matplotlib", "--plot")] if args.plot else []
+    elif args.command == "figure":
+        needs.append(("matplotlib", "apf3d figure"))
+    elif args.command == "import-mbm":
+        needs.append(("yaml", "apf3d import-mbm"))
+    elif args.command == "bench":
+        planners = {p.strip() for p in args.planner.split(",")}
+        needs += [("ompl.geometric", f"--planner {p}") for p in ("hybrid", "rrtconnect")
+                  if p in planners][:1]
+    return needs
+
+
+def _require(module: str, option: str) -> None:
+    """Import ``module`` or raise one short line saying which extra installs it."""
+    from apf3d.exceptions import InvalidParameter
+
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        dist, extra = _OPTIONAL[module]
+        raise InvalidParameter(f"{option} needs {dist}, which is not installed: "
+                               f"pip install 'apf3d[{extra}]'") from None
+
+
+def _output_paths(args: argparse.Namespace) -> list[str]:
+    """The files this command will write, as the user gave them."""
+    names = {"plan": ("out", "html", "plot", "trajectory"), "show": ("html",)}
+    paths = [getattr(args, name, None) for name in names.get(args.command, ("out",))]
+    return [p for p in paths if p is not None]
+
+
+def _check_writable(path: str) -> None:
+    """Raise unless ``path`` can be written the way apf3d writes files (a new file next to it,
+    then renamed over it; devices and FIFOs directly)."""
+    from apf3d.exceptions import InvalidParameter
+
+    given = Path(path)
+    if given.is_dir():
+        raise InvalidParameter(f"cannot write {path}: it is a folder")
+    try:
+        mode: int | None = os.stat(given).st_mode
+    except OSError:
+        mode = None
+    if mode is not None and (stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)):
+        if not os.access(given, os.W_OK):
+            raise InvalidParameter(f"cannot write {path}: permission denied")
         return
-    parent = Path(path).resolve().parent
+    parent = given.resolve().parent
     if not parent.is_dir():
         raise InvalidParameter(f"cannot write {path}: folder {parent} does not exist")
-    if Path(path).is_dir():
-        raise InvalidParameter(f"cannot write {path}: it is a folder")
+    try:  # a real file in that folder: access() says yes to root even in /proc
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=".apf3d-probe."):
+            pass
+    except OSError as exc:
+        raise InvalidParameter(f"cannot write {path}: cannot create a file in folder {parent}: "
+                               f"{exc.strerror or exc}") from None
+
+
+def _say_if_compiling(args: argparse.Namespace) -> None:
+    """One line on stderr before a planning command compiles the kernels (a cold cache)."""
+    if args.command in _PLANNING_COMMANDS and not _kernels_cached():
+        sys.stderr.write("compiling apf3d kernels, first run only (~40 s)...\n")
+        sys.stderr.flush()
+
+
+def _kernels_cached() -> bool:
+    """Whether numba's cache holds compiled kernels of every kernel module (their index files,
+    ``<module>.<function>-<line>.pyXY.nbi``, in the folder numba caches that module in)."""
+    from numba.core.caching import FunctionCache
+    from numba.core.registry import CPUDispatcher
+
+    for name in _KERNEL_MODULES:
+        module = importlib.import_module(name)
+        kernels = [k for k in vars(module).values()
+                   if isinstance(k, CPUDispatcher) and k.__module__ == name]
+        if not kernels:
+            continue
+        folder = Path(FunctionCache(kernels[0].py_func).cache_path)
+        stem = Path(module.__file__ or "").stem
+        if not any(folder.glob(f"{stem}.*.nbi")):
+            return False
+    return True
 
 
 def _plan(args: argparse.Namespace) -> int:
     from apf3d.planning.apf import plan
     from apf3d.problems.scene import load_scene
 
-    for out in (args.out, args.html, args.plot, args.trajectory):
-        _check_writable(out)
-    if args.trajectory and not (args.rate > 0 and args.rate < float("inf")):
-        from apf3d.exceptions import InvalidParameter
-
-        raise InvalidParameter(f"--rate must be a positive number of Hz, got {args.rate}")
+    rate = 100.0 if args.rate is None else args.rate
     scene = load_scene(args.scene)
     result = plan(scene, _parse_sets(args.set) or None)
     print(f"scene: {scene.name}  robot: {scene.robot.name}")
@@ -189,12 +305,12 @@ def _plan(args: argparse.Namespace) -> int:
         from apf3d.trajectory.smoothing import TrajectoryError, make_trajectory
 
         try:
-            trajectory = make_trajectory(scene.robot, scene, result, rate_hz=args.rate)
+            trajectory = make_trajectory(scene.robot, scene, result, rate_hz=rate)
         except TrajectoryError as exc:
             sys.stderr.write(f"apf3d: error: no trajectory: {_one_line(exc)}\n")
         else:
-            trajectory.to_json(args.trajectory, args.rate)
-            print(f"trajectory: {trajectory.duration:.3f} s at {args.rate:g} Hz "
+            trajectory.to_json(args.trajectory, rate)
+            print(f"trajectory: {trajectory.duration:.3f} s at {rate:g} Hz "
                   f"-> {args.trajectory}")
     if args.html:
         from apf3d.viz.replay import record_html
@@ -203,7 +319,7 @@ def _plan(args: argparse.Namespace) -> int:
         if trajectory is not None:  # replay the executable motion in real time
             import dataclasses
 
-            times, q, _, _ = trajectory.sample(args.rate)
+            times, q, _, _ = trajectory.sample(rate)
             replay = dataclasses.replace(result, path=q, t=times)
         record_html(replay, scene, args.html, visual=args.visual,
                     control_points=args.control_points, t=times)
@@ -220,7 +336,6 @@ def _bench(args: argparse.Namespace) -> int:
     from apf3d.result import write_json_atomic
     from apf3d.tools import bench
 
-    _check_writable(args.out)
     planners = [p.strip() for p in args.planner.split(",") if p.strip()]
     for p in planners:
         if p not in bench.PLANNERS:
@@ -268,7 +383,6 @@ def _profile(args: argparse.Namespace) -> int:
     from apf3d.result import write_json_atomic
     from apf3d.tools.step_profile import format_profile, profile_step
 
-    _check_writable(args.out)
     rows = [profile_step(args.robot, n, samples=args.samples, control_points=args.control_points)
             for n in args.obstacles]
     print(format_profile(rows))
@@ -290,7 +404,6 @@ def _show(args: argparse.Namespace) -> int:
     from apf3d.problems.scene import load_scene
     from apf3d.viz.replay import show_scene
 
-    _check_writable(args.html)
     scene = load_scene(args.scene)
     check_endpoints(scene)
     show_scene(scene, args.html, visual=args.visual)
@@ -304,12 +417,17 @@ def _figure(args: argparse.Namespace) -> int:
     from apf3d.viz import plots
     from apf3d.viz.plots import plot_planar_run
 
-    _check_writable(args.out)
     if args.resolution < 4:
         from apf3d.exceptions import InvalidParameter
 
         raise InvalidParameter(f"--resolution must be >= 4, got {args.resolution}")
     scene = load_scene(args.scene)
+    if args.kind in _PLANAR_KINDS and scene.robot.name != "planar3":
+        from apf3d.exceptions import InvalidParameter
+
+        raise InvalidParameter(f"--kind {args.kind} draws the planar arm's plane (planar3 "
+                               f"only); this scene's robot is {scene.robot.name} (3-D): use "
+                               "--kind cspace or result")
     result = plan(scene)
     if args.kind == "run":
         plot_planar_run(result, scene, args.out)
@@ -330,7 +448,6 @@ def _stress(args: argparse.Namespace) -> int:
     from apf3d.tools import stress
     from apf3d.tools.bench import progress_bar
 
-    _check_writable(args.out)
     report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,
                                options=_parse_sets(args.set), progress=progress_bar())
     print(stress.format_table(report))

@@ -1,0 +1,179 @@
+"""A new user's first hour: what the command line says before it plans, and what it refuses.
+
+Each of these ran wrong once on a fresh clone: an optional module missing (exit 2, one short line,
+before planning), an output path that cannot be written (named as given, before planning),
+``--rate`` without ``--trajectory``, ``apf3d figure`` on a 3-D arm, the silent first compile.
+The exit codes and the stderr line are those of a real ``python`` process.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from apf3d import cli
+from apf3d.exceptions import InvalidParameter
+
+ROOT = Path(__file__).resolve().parent.parent
+TABLE = str(ROOT / "scenes" / "panda_table.toml")
+FIG6 = str(ROOT / "scenes" / "paper_fig6.toml")
+
+
+def run_python(code: str, cwd: Path, env: dict[str, str] | None = None
+               ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=cwd, text=True,
+                          capture_output=True, timeout=300, env={**os.environ, **(env or {})})
+
+
+def run_without(module: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``apf3d ARGS`` in a new process in which ``import MODULE`` fails (as if not installed)."""
+    return run_python(f"""
+        import sys
+        from importlib.abc import MetaPathFinder
+
+        class Hide(MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name == {module!r} or name.startswith({module!r} + "."):
+                    raise ModuleNotFoundError(f"No module named {{name!r}}")
+                return None
+
+        sys.meta_path.insert(0, Hide())
+        for name in [m for m in sys.modules if m == {module!r} or m.startswith({module!r} + ".")]:
+            del sys.modules[name]
+        from apf3d.cli import main
+        raise SystemExit(main({args!r}))
+        """, cwd)
+
+
+def assert_one_line(proc: subprocess.CompletedProcess[str], pattern: str) -> None:
+    """Exit 2, one ``apf3d: error:`` line matching ``pattern``, nothing planned (no stdout)."""
+    assert proc.returncode == 2, proc
+    assert proc.stdout == "", proc  # said before planning: no "scene: ... status: ..." lines
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("apf3d: error: "), proc.stderr
+    assert re.search(pattern, lines[0]), (pattern, lines[0])
+
+
+# ------------------------------------------------------------------- optional dependencies
+@pytest.mark.parametrize(("module", "args", "line"), [
+    ("toppra", ["plan", TABLE, "--trajectory", "T.json"],
+     r"--trajectory needs toppra, which is not installed: pip install 'apf3d\[trajectory\]'$"),
+    ("matplotlib", ["plan", TABLE, "--plot", "P.png"],
+     r"--plot needs matplotlib, which is not installed: pip install 'apf3d\[plot\]'$"),
+    ("matplotlib", ["figure", FIG6, "--out", "F.png"],
+     r"apf3d figure needs matplotlib, .*'apf3d\[plot\]'$"),
+    ("ompl", ["bench", "missing.json", "--planner", "apf,hybrid,rrtconnect"],
+     r"--planner hybrid needs ompl, which is not installed: pip install 'apf3d\[ompl\]'$"),
+    ("yaml", ["import-mbm", "missing_dir", "out"],
+     r"apf3d import-mbm needs pyyaml, which is not installed: pip install 'apf3d\[mbm\]'$"),
+], ids=["trajectory-toppra", "plot-matplotlib", "figure-matplotlib", "hybrid-ompl", "mbm-yaml"])
+def test_a_missing_extra_is_one_short_line_before_planning(tmp_path: Path, module: str,
+                                                           args: list[str], line: str) -> None:
+    proc = run_without(module, args, tmp_path)
+    assert_one_line(proc, line)
+    assert len(proc.stderr) < 100, proc.stderr  # short: once, not the five times it once was
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_the_extras_are_not_needed_without_their_options(tmp_path: Path) -> None:
+    proc = run_without("toppra", ["plan", TABLE, "--out", "R.json"], tmp_path)
+    assert proc.returncode == 0 and proc.stderr == "", proc
+    assert (tmp_path / "R.json").is_file()
+
+
+def test_the_readme_says_which_extra_each_option_needs() -> None:
+    text = (ROOT / "README.md").read_text()
+    for option, extra in [("--trajectory", "trajectory"), ("--plot", "plot"),
+                          ("apf3d figure", "plot"), ("--planner hybrid", "ompl"),
+                          ("import-mbm", "mbm")]:
+        assert re.search(rf"{re.escape(option)}[^\n]*apf3d\[{extra}\]", text), option
+
+
+# ------------------------------------------------------------------------- output paths
+@pytest.mark.parametrize("args", [
+    ["plan", TABLE, "--out", "/proc/apf3d_r.json"],
+    ["plan", TABLE, "--html", "/proc/apf3d_r.html"],
+    ["plan", TABLE, "--plot", "/proc/apf3d_r.png"],
+    ["plan", TABLE, "--trajectory", "/proc/apf3d_t.json"],
+    ["show", TABLE, "--html", "/proc/apf3d_s.html"],
+    ["bench", "missing.json", "--out", "/proc/apf3d_b.json"],
+], ids=["out", "html", "plot", "trajectory", "show", "bench"])
+def test_an_unwritable_output_is_named_before_planning(tmp_path: Path, args: list[str]) -> None:
+    proc = run_python(f"from apf3d.cli import main; raise SystemExit(main({args!r}))", tmp_path)
+    given = args[-1]
+    assert_one_line(proc, rf"^apf3d: error: cannot write {re.escape(given)}: cannot create a "
+                          r"file in folder /proc: ")
+    assert ".tmp" not in proc.stderr
+
+
+def test_output_paths_checked_up_front(tmp_path: Path) -> None:
+    """Folders, missing folders and files in /proc are refused; /dev/null and new or existing
+    files in a writable folder are accepted, and the check leaves no file behind."""
+    (tmp_path / "old.json").write_text("{}")
+    for ok in ["/dev/null", str(tmp_path / "new.json"), str(tmp_path / "old.json")]:
+        cli._check_writable(ok)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.json"]
+    for bad, reason in [(str(tmp_path), "it is a folder"),
+                        (str(tmp_path / "no" / "x.json"), "folder .* does not exist"),
+                        ("/proc/x.json", "cannot create a file in folder /proc")]:
+        with pytest.raises(InvalidParameter, match=reason):
+            cli._check_writable(bad)
+
+
+# ------------------------------------------------------------------------ refused options
+def test_rate_without_trajectory_is_an_error(tmp_path: Path) -> None:
+    args = ["plan", TABLE, "--rate", "50"]
+    proc = run_python(f"from apf3d.cli import main; raise SystemExit(main({args!r}))", tmp_path)
+    assert_one_line(proc, r"--rate needs --trajectory")
+
+
+def test_figure_refuses_a_3d_arm(tmp_path: Path) -> None:
+    args = ["figure", TABLE, "--out", "F.png"]
+    proc = run_python(f"from apf3d.cli import main; raise SystemExit(main({args!r}))", tmp_path)
+    assert_one_line(proc, r"--kind run draws the planar arm's plane \(planar3 only\); this "
+                          r"scene's robot is panda \(3-D\): use --kind cspace or result$")
+    assert not (tmp_path / "F.png").exists()
+
+
+def test_show_says_it_needs_html(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    assert re.search(r"show\s+render a scene .*\(--html OUT\.html, required\)",
+                     " ".join(capsys.readouterr().out.split()))
+    with pytest.raises(SystemExit) as info:
+        cli.main(["show", TABLE])
+    assert info.value.code == 2
+    assert "the following arguments are required: --html" in capsys.readouterr().err
+    readme = (ROOT / "README.md").read_text()
+    assert re.search(r"^apf3d show SCENE\.toml --html OUT\.html", readme, re.M)
+
+
+# ------------------------------------------------------------------------- first compile
+def test_a_cold_kernel_cache_is_detected(tmp_path: Path) -> None:
+    """An empty numba cache folder is cold; the package's own cache is warm once planned."""
+    code = "from apf3d.cli import _kernels_cached; print(_kernels_cached())"
+    cold = run_python(code, tmp_path, env={"NUMBA_CACHE_DIR": str(tmp_path / "cache")})
+    assert cold.stdout == "False\n", cold
+    from apf3d.planning.potential import warm_up
+
+    warm_up()
+    assert cli._kernels_cached()
+
+
+def test_a_cold_cache_is_announced_once_on_stderr(monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(cli, "_kernels_cached", lambda: False)
+    assert cli.main(["plan", FIG6]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "compiling apf3d kernels, first run only (~40 s)...\n"
+    assert captured.out.startswith("scene: paper_fig6")
+    assert cli.main(["show", FIG6, "--html", "/dev/null"]) == 0  # show plans nothing: no word
+    assert capsys.readouterr().err == ""
+    readme = (ROOT / "README.md").read_text()
+    assert "compiling apf3d kernels, first run only" in readme
