@@ -177,3 +177,53 @@ def test_a_cold_cache_is_announced_once_on_stderr(monkeypatch: pytest.MonkeyPatc
     assert capsys.readouterr().err == ""
     readme = (ROOT / "README.md").read_text()
     assert "compiling apf3d kernels, first run only" in readme
+
+
+# ------------------------------------------------------------------------- tables
+def _right_edges_line_up(text: str, right: list[str], left: list[str]) -> None:
+    """Every value of the table ends where its (right-aligned) header ends, and starts where its
+    (left-aligned) header starts."""
+    head, rule, *rows = text.splitlines()
+    assert set(rule) == {"-"} and len(rule) == len(head)
+    for name in right:
+        end = head.index(name) + len(name)
+        for row in rows:
+            assert row[end - 1] != " " and (end == len(row) or row[end] == " "), (name, row)
+    for name in left:
+        start = head.index(name)
+        for row in rows:
+            assert row[start] != " " and (start == 0 or row[start - 1] == " "), (name, row)
+
+
+def test_bench_table_columns_line_up() -> None:
+    from apf3d.tools import bench
+
+    def row(set_name: str, status: str, success: bool, t: float | None) -> dict:
+        return {"set": set_name, "name": "x", "status": status, "success": success,
+                "planning_time_s": t, "iterations": 3, "path_length_rad": 1.25,
+                "min_clearance_m": 0.0123, "path": []}
+
+    problems = [row("shelf", "REACHED", True, 0.0123), row("shelf", "STUCK", False, 1.5),
+                row("shelf", "INVALID", False, None), row("bin", "REACHED", True, 0.2)]
+    text = bench.format_table(bench.summarize(problems), "apf")
+    _right_edges_line_up(text, ["invalid", "median ms", "p95 ms", "path rad", "min clear mm",
+                                "escapes", "false succ"], ["planner", "set"])
+    head, _, *rows = text.splitlines()
+    solved_end = head.index("solved") + len("solved")
+    assert all(r[:solved_end].endswith("%") for r in rows), rows  # "1/2    50%" under "solved"
+
+
+def test_profile_parts_add_up_and_say_what_they_are() -> None:
+    from apf3d.tools.step_profile import format_profile, profile_step
+
+    row = profile_step("planar3", 2, samples=4, repeats=1)
+    means = row["breakdown_mean"]
+    assert set(means) == set(row["breakdown"]) and all(v > 0 for v in means.values())
+    text = format_profile([row])
+    head, _, line, note = text.splitlines()
+    assert "= sum" in head and "add up to '= sum'" in note and "mean" in note
+    cells = [float(x) for x in line.split("|")[1].split()]
+    assert abs(sum(cells[:-1]) - cells[-1]) <= 0.05 * len(cells)  # rounding of the cells
+    _right_edges_line_up("\n".join([head, "-" * len(head), line]),
+                         ["obstacles", "median us", "p95 us", "C++ floor us", "ratio",
+                          "kinematics", "= sum"], ["robot"])

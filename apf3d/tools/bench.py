@@ -175,7 +175,7 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
 
 def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
     """A plain-text table of :func:`summarize` output."""
-    head = (f"{'planner':<8} {'set':<18} {'solved':>11} {'invalid':>7} {'median ms':>10} "
+    head = (f"{'planner':<8} {'set':<18} {'solved':>13} {'invalid':>7} {'median ms':>10} "
             f"{'p95 ms':>9} {'path rad':>9} {'min clear mm':>12} {'escapes':>7} "
             f"{'false succ':>10}")
     lines = [head, "-" * len(head)]
@@ -186,7 +186,7 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
         n_valid = s["problems"] - s["invalid"]
         lines.append(
             f"{planner:<8} {name:<18} {s['solved']:>4}/{n_valid:<3} {s['solved_pct']:>3.0f}% "
-            f"{s['invalid']:>6} {_ms(s['median_time_s']):>10} {_ms(s['p95_time_s']):>9} "
+            f"{s['invalid']:>7} {_ms(s['median_time_s']):>10} {_ms(s['p95_time_s']):>9} "
             f"{_num(s['median_path_length_rad'], 2):>9} "
             f"{_num(None if s['min_clearance_m'] is None else 1000 * s['min_clearance_m'], 1):>12} "
             f"{s.get('mean_escapes', 0.0):>7.1f} {s['false_successes']:>10}")

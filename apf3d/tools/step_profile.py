@@ -44,7 +44,7 @@ def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats:
     goal = Goal(q=np.clip(robot.q0, robot.lower, robot.upper))
     field = PotentialField(robot, obstacles, goal, PlannerOptions(control_points=control_points))
     step_us = np.array([_time_step(field, q, repeats) for q in qs])
-    parts = _breakdown(field, qs, repeats)
+    parts, means = _breakdown(field, qs, repeats)
     floor = _brute_force_us(robot, obstacles, qs[: min(samples, 50)], repeats)
     median = float(np.median(step_us))
     return {
@@ -52,7 +52,7 @@ def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats:
         "samples": samples, "median_step_us": median,
         "p95_step_us": float(np.percentile(step_us, 95)),
         "brute_force_us": floor, "ratio_to_brute_force": median / floor if floor else None,
-        "breakdown": parts,
+        "breakdown": parts, "breakdown_mean": means,
     }
 
 
@@ -66,8 +66,10 @@ def _time_step(field: PotentialField, q: np.ndarray, repeats: int) -> float:
     return 1e6 * best
 
 
-def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str, float]:
-    """Median microseconds of each part of a step, timed one after the other."""
+def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int
+               ) -> tuple[dict[str, float], dict[str, float]]:
+    """Median and mean microseconds of each part of a step, timed one after the other (the
+    means add up to the mean of the parts' sum; medians of parts need not)."""
     dm = field.distance
     names = ("kinematics", "broad_phase", "narrow_phase", "fields_and_update")
     times: dict[str, list[float]] = {k: [] for k in names}
@@ -88,7 +90,8 @@ def _breakdown(field: PotentialField, qs: np.ndarray, repeats: int) -> dict[str,
                 best[name] = min(best[name], t[k + 1] - t[k])
         for name in names:
             times[name].append(1e6 * best[name])
-    return {name: float(np.median(v)) for name, v in times.items()}
+    return ({name: float(np.median(v)) for name, v in times.items()},
+            {name: float(np.mean(v)) for name, v in times.items()})
 
 
 #: Obstacles per pinocchio GeometryModel of the brute-force floor: adding an object to one
@@ -144,17 +147,26 @@ def _floor_model(robot: Robot, obstacles: list[Obstacle]
     return gm, pin.GeometryData(gm)
 
 
+_PARTS = ("kinematics", "broad_phase", "narrow_phase", "fields_and_update")
+
+
 def format_profile(rows: list[dict[str, Any]]) -> str:
-    """A table of :func:`profile_step` rows."""
-    parts = ("kinematics", "broad_phase", "narrow_phase", "fields_and_update")
+    """A table of :func:`profile_step` rows: whole steps (median, p95), the C++ floor, and the
+    mean of each part with their sum, which the last line says how to read."""
     head = (f"{'robot':<7} {'obstacles':>9} {'median us':>10} {'p95 us':>9} {'C++ floor us':>12}"
-            f" {'ratio':>6} | " + " ".join(f"{p[:12]:>12}" for p in parts))
+            f" {'ratio':>6} | " + " ".join(f"{p[:12]:>12}" for p in _PARTS)
+            + f" {'= sum':>8}")
     lines = [head, "-" * len(head)]
     for r in rows:
         ratio = r["ratio_to_brute_force"]
+        parts = r.get("breakdown_mean") or r["breakdown"]
         lines.append(
             f"{r['robot']:<7} {r['obstacles']:>9} {r['median_step_us']:>10.1f} "
             f"{r['p95_step_us']:>9.1f} {r['brute_force_us']:>12.1f} "
             f"{'-' if ratio is None else f'{ratio:.2f}':>6} | "
-            + " ".join(f"{r['breakdown'][p]:>12.1f}" for p in parts))
+            + " ".join(f"{parts[p]:>12.1f}" for p in _PARTS)
+            + f" {sum(parts[p] for p in _PARTS):>8.1f}")
+    lines.append("parts: mean us of each part over the samples, timed one after the other; they "
+                 "add up to '= sum', the mean of a step timed in parts (the median step is timed "
+                 "whole)")
     return "\n".join(lines)
