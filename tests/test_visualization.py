@@ -517,3 +517,32 @@ def test_show_scene_joint_goal(panda, tmp_path):
     np.testing.assert_allclose(pos[0], pos[1])
     np.testing.assert_allclose(pos[2], pos[3])
     assert np.linalg.norm(pos[2] - pos[0]) > 0.1
+
+
+def test_floor_under_the_base_and_a_legend(panda_replay, panda_models, tmp_path):
+    """A thin floor box with its top at z = 0 (the Panda's base) covering the framed scene,
+    and a legend naming the goal marker, the trail, the clearance colours and the floor."""
+    _, text, _ = panda_replay
+    cmds = commands(text)
+    (floor,) = [c for c in cmds
+                if c["type"] == "set_object" and c["path"] == "/meshcat/apf3d/floor"]
+    geometry = floor["object"]["geometries"][0]
+    assert geometry["type"] == "BoxGeometry"
+    size = np.array([geometry["width"], geometry["height"], geometry["depth"]])
+    (pose,) = [c for c in cmds if c["type"] == "set_transform"
+               and c["path"] == "/meshcat/apf3d/floor"]
+    centre = np.array(pose["matrix"], dtype=float).reshape(4, 4).T[:3, 3]
+    top = centre[2] + size[2] / 2
+    assert -0.005 < top <= 0.0 and size[2] < 0.02  # at the base, thin
+    assert np.all(size[:2] > 1.0)  # wider than the Panda's reach over this path
+    legend = re.search(r'<div id="apf3d-legend">(.*?)</div>\n', text).group(1)
+    for label, colour in [("goal", "#1acc33"), ("end-effector trail", "#ff7f0e"),
+                          ("clearance 0 mm (red) to 200 mm (green)", "#ff0000"),
+                          ("floor (z = 0.00 m)", "")]:
+        assert label in legend and colour in legend, (label, legend)
+    model, col, _ = panda_models
+    out = viz.record_html_from_model(tmp_path / "bare.html", model, col, [Q_START], trail=False,
+                                     floor=False)
+    bare = out.read_text()
+    assert "/meshcat/apf3d/floor" not in [c.get("path") for c in commands(bare)]
+    assert 'id="apf3d-legend"' not in bare  # nothing drawn that needs a key

@@ -560,6 +560,7 @@ class _SceneOptions:
     background: Sequence[float] | None = None
     grid: bool = True
     play: bool = True
+    floor: bool = True
 
 
 def _build_scene(
@@ -614,6 +615,55 @@ def _framing_points(
     return np.concatenate(kept) if kept else np.zeros((1, 3))
 
 
+_FLOOR_RGBA = (0.55, 0.52, 0.47, 1.0)  # darker than the robot's white meshes
+_FLOOR_THICKNESS = 0.01  # m
+
+
+def _floor_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half extents of a thin box whose top is the plane z = 0 of the robot base (or
+    just under the lowest point framed, for an arm that lies in that plane), reaching past the
+    framed points' x-y extent by a quarter of its size (at least 0.2 m) on every side."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    margin = max(0.25 * float(np.max(hi[:2] - lo[:2])), 0.2)
+    top = min(0.0, float(lo[2])) - 0.002  # 2 mm under meshcat's grid: no z-fighting
+    half = np.array([*(0.5 * (hi[:2] - lo[:2]) + margin), 0.5 * _FLOOR_THICKNESS])
+    centre = np.array([*(0.5 * (hi[:2] + lo[:2])), top - half[2]])
+    return centre, half
+
+
+def _load_floor(vis: meshcat.Visualizer, points: np.ndarray) -> float:
+    """Draw the floor under the framed ``points``; return the z of its top."""
+    centre, half = _floor_box(points)
+    vis[f"{ROOT}/floor"].set_object(
+        mg.Box(2.0 * half), mg.MeshPhongMaterial(color=_hex(_FLOOR_RGBA), opacity=1.0))
+    vis[f"{ROOT}/floor"].set_transform(pin.SE3(np.eye(3), centre).homogeneous)
+    return float(centre[2] + half[2])
+
+
+def _swatch(css: str, label: str) -> str:
+    return (f'<div class="apf3d-item"><span class="apf3d-swatch" style="background: {css}">'
+            f"</span>{html.escape(label)}</div>")
+
+
+def _legend_html(opt: _SceneOptions, motion: _Motion, floor_z: float | None) -> str:
+    """The page's key to the markers that were drawn (empty when none was)."""
+    items = []
+    if opt.goal_position is not None:
+        items.append(_swatch(f"#{_hex(_GOAL_RGBA):06x}", "goal (end-effector position)"))
+    if opt.trail and motion.ee is not None:
+        items.append(_swatch(f"#{_TRAIL_COLOR:06x}", "end-effector trail and marker"))
+    if opt.control_points is not None:
+        lo, hi = opt.clearance_range
+        stops = ", ".join(f"#{_hex(_clearance_rgb(x, 0.0, 1.0)):06x}" for x in (0.0, 0.5, 1.0))
+        items.append(_swatch(f"linear-gradient(to right, {stops})",
+                             f"nearest points, clearance {1e3 * lo:.0f} mm (red) to "
+                             f"{1e3 * hi:.0f} mm (green)"))
+    if floor_z is not None:
+        z = round(floor_z, 2) + 0.0  # not "-0.00"
+        items.append(_swatch(f"#{_hex(_FLOOR_RGBA):06x}", f"floor (z = {z:.2f} m)"))
+    return f'<div id="apf3d-legend">{"".join(items)}</div>' if items else ""
+
+
 def _viewer_js() -> str:
     js = _VIEWER_JS.read_text(encoding="utf-8")
     return re.sub(r"</(script)", r"<\\/\1", js, flags=re.IGNORECASE)
@@ -666,11 +716,16 @@ body {{ margin: 0; overflow: hidden; font-family: sans-serif; }}
 #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
 #apf3d-title {{ position: absolute; left: 8px; top: 6px; padding: 2px 6px; font-size: 14px;
   color: #fff; background: rgba(0, 0, 0, 0.35); border-radius: 3px; pointer-events: none; }}
+#apf3d-legend {{ position: absolute; left: 8px; bottom: 8px; padding: 4px 8px; font-size: 12px;
+  color: #fff; background: rgba(0, 0, 0, 0.45); border-radius: 3px; pointer-events: none; }}
+.apf3d-swatch {{ display: inline-block; width: 22px; height: 10px; margin-right: 6px;
+  vertical-align: middle; border: 1px solid rgba(255, 255, 255, 0.6); }}
 </style>
 </head>
 <body>
 <div id="meshcat-pane"></div>
 <div id="apf3d-title">{title}</div>
+{legend}
 <!-- Viewer: meshcat (MIT) bundle main.min.js; licences: meshcat/viewer/dist/*LICENSE* -->
 <script>
 {viewer_js}
@@ -682,7 +737,8 @@ body {{ margin: 0; overflow: hidden; font-family: sans-serif; }}
 """
 
 
-def _render_page(title: str, commands: list[bytes], target: np.ndarray, duration: float) -> str:
+def _render_page(title: str, commands: list[bytes], target: np.ndarray, duration: float,
+                 legend: str = "") -> str:
     data = {
         "commands": [base64.b64encode(c).decode("ascii") for c in commands],
         "camera_target": _to_three(target),
@@ -694,6 +750,7 @@ def _render_page(title: str, commands: list[bytes], target: np.ndarray, duration
         viewer_js=_viewer_js(),
         data=blob,
         page_script=_PAGE_SCRIPT,
+        legend=legend,
     )
 
 
@@ -748,6 +805,7 @@ def record_html_from_model(
     grid: bool = True,
     max_frames: int = MAX_FRAMES,
     camera_direction: ArrayLike = DEFAULT_CAMERA_DIRECTION,
+    floor: bool = True,
 ) -> Path:
     """Record a robot motion as one self-contained, offline HTML replay (no server started).
 
@@ -772,6 +830,9 @@ def record_html_from_model(
         grid: Show meshcat's ground grid.
         max_frames: Maximum number of animation keyframes (the path is subsampled).
         camera_direction: World direction from the scene centre towards the camera.
+        floor: Draw a floor (a thin grey box) with its top at z = 0 of the robot base (lower
+            if the framed scene reaches below), sized to the framed scene. The page's legend
+            names the goal marker, the trail, the clearance colours and the floor drawn.
 
     Returns:
         The path of the written file.
@@ -785,16 +846,19 @@ def record_html_from_model(
         obstacles=list(obstacles), goal_position=goal_position, trail=trail,
         control_points=control_points, obstacle_placements=obstacle_placements,
         robot_color=robot_color, clearance_range=clearance_range, background=background,
-        grid=grid,
+        grid=grid, floor=floor,
     )  # fmt: skip
     motion = _prepare_motion(model, geometry_model, q_path, t, end_effector, opt, max_frames)
     window = _RecordingWindow()
     vis = meshcat.Visualizer(window=window)
     points = _build_scene(vis, geometry_model, motion, opt)
+    floor_z = _load_floor(vis, points) if opt.floor else None
     target, eye = fit_camera(points, camera_direction)
     _set_camera(vis, target, eye)
     out = Path(out_path)
-    _atomic_write(out, _render_page(title, window.commands, target, float(motion.times[-1])))
+    legend = _legend_html(opt, motion, floor_z)
+    _atomic_write(out, _render_page(title, window.commands, target, float(motion.times[-1]),
+                                    legend))
     return out
 
 
