@@ -227,3 +227,22 @@ def test_profile_parts_add_up_and_say_what_they_are() -> None:
     _right_edges_line_up("\n".join([head, "-" * len(head), line]),
                          ["obstacles", "median us", "p95 us", "C++ floor us", "ratio",
                           "kinematics", "= sum"], ["robot"])
+
+
+# ------------------------------------------------------------------------- install size
+def test_core_dependencies_are_only_what_the_core_imports() -> None:
+    """The default install is lean: no package that only an extra needs, and the README says
+    what takes the space."""
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    core = {re.split(r"[<>=!~ \[]", d, maxsplit=1)[0] for d in project["dependencies"]}
+    assert core == {"pin", "coal", "example-robot-data", "numpy", "numba", "meshcat"}
+    extras = project["optional-dependencies"]
+    for extra, dist in [("plot", "matplotlib"), ("ompl", "ompl"), ("trajectory", "toppra"),
+                        ("mbm", "pyyaml")]:
+        assert any(d.startswith(dist) for d in extras[extra]) and dist not in core
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Install size", 1)[1].split("\n## ", 1)[0]
+    for what in ("example-robot-data", "llvmlite", "cmeel-boost", "meshcat", "scipy"):
+        assert what in section, what
