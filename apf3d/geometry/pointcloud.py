@@ -399,7 +399,7 @@ def _build_boxes(points, leaf):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _seg_point2(ax, ay, az, ux, uy, uz, uu, px, py, pz):  # pragma: no cover - compiled
+def segment_point_distance2(ax, ay, az, ux, uy, uz, uu, px, py, pz):  # pragma: no cover - compiled
     """(squared distance from p to the segment a + t u, t)."""
     wx, wy, wz = px - ax, py - ay, pz - az
     t = 0.0
@@ -411,7 +411,7 @@ def _seg_point2(ax, ay, az, ux, uy, uz, uu, px, py, pz):  # pragma: no cover - c
 
 
 @njit(cache=True, inline="always")
-def _box_bound2(box, ax, ay, az, ux, uy, uz, uu, slo, shi):  # pragma: no cover - compiled
+def box_segment_bound2(box, ax, ay, az, ux, uy, uz, uu, slo, shi):  # pragma: no cover - compiled
     """A lower bound of the squared distance between the box and the segment: the larger of
     the gap between the box and the segment's box, and the box's bounding sphere to the
     segment."""
@@ -421,7 +421,7 @@ def _box_bound2(box, ax, ay, az, ux, uy, uz, uu, slo, shi):  # pragma: no cover 
         gap += g * g
     cx, cy, cz = 0.5 * (box[0] + box[3]), 0.5 * (box[1] + box[4]), 0.5 * (box[2] + box[5])
     hx, hy, hz = 0.5 * (box[3] - box[0]), 0.5 * (box[4] - box[1]), 0.5 * (box[5] - box[2])
-    d2, _ = _seg_point2(ax, ay, az, ux, uy, uz, uu, cx, cy, cz)
+    d2, _ = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, cx, cy, cz)
     s = np.sqrt(d2) - np.sqrt(hx * hx + hy * hy + hz * hz)
     if s > 0.0:
         s2 = s * s
@@ -462,7 +462,7 @@ def _nearest(points, order, boxes, offsets, leaf, a, b, reach, cutoff
         top = levels - 1
         sp = 0
         stack_lev[0], stack_idx[0] = top, 0
-        stack_lb[0] = _box_bound2(boxes[offsets[top]], ax, ay, az, ux, uy, uz, uu, slo, shi)
+        stack_lb[0] = box_segment_bound2(boxes[offsets[top]], ax, ay, az, ux, uy, uz, uu, slo, shi)
         sp = 1
         while sp > 0:
             sp -= 1
@@ -471,17 +471,18 @@ def _nearest(points, order, boxes, offsets, leaf, a, b, reach, cutoff
                 continue
             if lev == 0:
                 for i in range(j * leaf, min((j + 1) * leaf, n)):
-                    d2, t = _seg_point2(ax, ay, az, ux, uy, uz, uu, points[i, 0], points[i, 1],
-                                        points[i, 2])
+                    d2, t = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[i, 0],
+                                                    points[i, 1], points[i, 2])
                     if d2 < best2 or (bi < 0 and d2 <= best2):
                         best2, bi, bt = d2, i, t
                 continue
             below = offsets[lev - 1]
             size_below = offsets[lev] - below
             c0 = 2 * j
-            lb0 = _box_bound2(boxes[below + c0], ax, ay, az, ux, uy, uz, uu, slo, shi)
+            lb0 = box_segment_bound2(boxes[below + c0], ax, ay, az, ux, uy, uz, uu, slo, shi)
             if c0 + 1 < size_below:
-                lb1 = _box_bound2(boxes[below + c0 + 1], ax, ay, az, ux, uy, uz, uu, slo, shi)
+                lb1 = box_segment_bound2(boxes[below + c0 + 1], ax, ay, az, ux, uy, uz, uu, slo,
+                                         shi)
                 # push the farther child first so that the nearer one is searched first
                 if lb0 <= lb1:
                     if lb1 <= best2:
@@ -532,12 +533,12 @@ def _within(points, boxes, offsets, leaf, a, b, reach):  # pragma: no cover - co
     while sp > 0:
         sp -= 1
         lev, j = stack_lev[sp], stack_idx[sp]
-        if _box_bound2(boxes[offsets[lev] + j], ax, ay, az, ux, uy, uz, uu, slo, shi) > r2:
+        if box_segment_bound2(boxes[offsets[lev] + j], ax, ay, az, ux, uy, uz, uu, slo, shi) > r2:
             continue
         if lev == 0:
             for i in range(j * leaf, min((j + 1) * leaf, n)):
-                d2, _ = _seg_point2(ax, ay, az, ux, uy, uz, uu, points[i, 0], points[i, 1],
-                                    points[i, 2])
+                d2, _ = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[i, 0],
+                                                points[i, 1], points[i, 2])
                 if d2 <= r2:
                     if m == out.shape[0]:
                         grown = np.empty(2 * m, np.int64)
@@ -556,7 +557,7 @@ def _within(points, boxes, offsets, leaf, a, b, reach):  # pragma: no cover - co
 
 @njit(cache=True)
 def _seg3(p, a, b):  # pragma: no cover - compiled
-    d2, _ = _seg_point2(a[0], a[1], a[2], b[0] - a[0], b[1] - a[1], b[2] - a[2],
+    d2, _ = segment_point_distance2(a[0], a[1], a[2], b[0] - a[0], b[1] - a[1], b[2] - a[2],
                         (b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2 + (b[2] - a[2]) ** 2,
                         p[0], p[1], p[2])
     return np.sqrt(d2)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from apf3d.geometry.pointcloud import PointCloud, _box_bound2, _seg_point2
+from apf3d.geometry.pointcloud import PointCloud, box_segment_bound2, segment_point_distance2
 
 #: Region of the boxes (m): x, y, z ranges in front of the Panda.
 REGION = ((0.3, 0.7), (-0.4, 0.4), (0.0, 0.8))
@@ -196,10 +196,10 @@ def _grid_nearest(points, start, lo, dims, cell, a, b, reach, cutoff
                         continue
                     box[0], box[1], box[2] = lo[0] + i * cell, lo[1] + j * cell, lo[2] + m * cell
                     box[3], box[4], box[5] = box[0] + cell, box[1] + cell, box[2] + cell
-                    if _box_bound2(box, ax, ay, az, ux, uy, uz, uu, slo, shi) > best2:
+                    if box_segment_bound2(box, ax, ay, az, ux, uy, uz, uu, slo, shi) > best2:
                         continue
                     for p in range(s0, s1):
-                        d2, _ = _seg_point2(ax, ay, az, ux, uy, uz, uu, points[p, 0],
+                        d2, _ = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[p, 0],
                                             points[p, 1], points[p, 2])
                         if d2 <= best2:
                             best2 = d2
