@@ -341,11 +341,11 @@ def test_live_viewer_construction_starts_nothing(monkeypatch):
 
     monkeypatch.setattr(subprocess, "Popen", forbidden)
     monkeypatch.setattr(viz.meshcat, "Visualizer", forbidden)
-    v = viz.LiveViewer()
+    v = live.LiveViewer()
     assert not v.started and v.url is None and v.host == "127.0.0.1"
     cmd = v.server_command()
     assert cmd[-2:] == ["127.0.0.1", ""] and "_serve_main" in cmd[-3]
-    assert viz.LiveViewer(port=7123).server_command()[-1] == "7123"
+    assert live.LiveViewer(port=7123).server_command()[-1] == "7123"
     v.close()  # closing a never-started viewer is fine
     with pytest.raises(InvalidParameter):
         v.animate(np.zeros((2, 7)))  # show() first
@@ -354,12 +354,12 @@ def test_live_viewer_construction_starts_nothing(monkeypatch):
 def test_live_viewer_refuses_public_hosts():
     for host in ("0.0.0.0", "192.168.1.10", "example.org", "::", "::1"):
         with pytest.raises(InvalidParameter):
-            viz.LiveViewer(host=host)
-    assert viz.LiveViewer(host="0.0.0.0", allow_remote=True).host == "0.0.0.0"
-    assert viz.LiveViewer(host="127.0.0.2").host == "127.0.0.2"
-    assert viz.LiveViewer(host="localhost").host == "localhost"
+            live.LiveViewer(host=host)
+    assert live.LiveViewer(host="0.0.0.0", allow_remote=True).host == "0.0.0.0"
+    assert live.LiveViewer(host="127.0.0.2").host == "127.0.0.2"
+    assert live.LiveViewer(host="localhost").host == "localhost"
     with pytest.raises(InvalidParameter):
-        viz.LiveViewer(port=70000)
+        live.LiveViewer(port=70000)
 
 
 def test_local_bridge_listens_on_its_host_only(monkeypatch):

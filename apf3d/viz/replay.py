@@ -5,7 +5,7 @@ viewer (:mod:`apf3d.viz.live`) shares.
   JavaScript and msgpack scene commands inlined, no server, no network access needed).
 * :func:`record_html` does it for an apf3d result in its scene (moving obstacles move on the
   planner clock, nearest-point segments optional), :func:`show_scene` for a scene alone.
-* :class:`~apf3d.viz.live.LiveViewer` (in :mod:`apf3d.viz.live`, also served here) is the
+* :class:`~apf3d.viz.live.LiveViewer` (in :mod:`apf3d.viz.live`) is the
   live viewer built on :func:`prepare_motion`, :func:`build_scene` and :func:`set_camera`.
 
 Replay pages read optional parameters from the URL hash or query string:
@@ -968,13 +968,3 @@ def show_scene(scene: Any, out_path: str | os.PathLike[str], *, visual: bool = F
         title=f"apf3d scene: {scene.name} ({robot.name})",
         obstacle_placements=_obstacle_placements(scene, times),
     )
-
-
-def __getattr__(name: str) -> Any:
-    """``LiveViewer`` moved to :mod:`apf3d.viz.live`; served here too (imported on first use:
-    live imports this module)."""
-    if name == "LiveViewer":
-        from apf3d.viz.live import LiveViewer
-
-        return LiveViewer
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
