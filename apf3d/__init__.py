@@ -13,18 +13,21 @@ from apf3d.collision.validate import validate_path
 from apf3d.exceptions import (
     Apf3dError,
     DimensionMismatch,
+    EndpointInCollision,
     FrameNotFound,
+    GoalInCollision,
     InvalidParameter,
     RobotNotFound,
     SceneError,
     StartInCollision,
 )
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.options import PlannerOptions
 from apf3d.planning.apf import plan
 from apf3d.planning.hybrid import plan_hybrid
 from apf3d.planning.reactive import ReactiveController
 from apf3d.planning.rrtconnect import plan_rrtconnect
-from apf3d.problems.scene import Goal, Obstacle, Scene, load_any, load_problem_set, load_scene
+from apf3d.problems.scene import Goal, Scene, load_any, load_problem_set, load_scene
 from apf3d.result import Collision, EscapeEvent, PlanResult, PlanStatus, Validation
 from apf3d.robots.robot import ControlPoint, Robot
 from apf3d.trajectory.smoothing import TrajectoryError, make_trajectory
@@ -39,9 +42,11 @@ __all__ = [
     "Collision",
     "ControlPoint",
     "DimensionMismatch",
+    "EndpointInCollision",
     "EscapeEvent",
     "FrameNotFound",
     "Goal",
+    "GoalInCollision",
     "InvalidParameter",
     "Obstacle",
     "PlanResult",

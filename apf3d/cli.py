@@ -424,12 +424,10 @@ def _import_mbm(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from apf3d.collision.validate import check_endpoints
     from apf3d.problems.scene import load_scene
     from apf3d.viz.replay import show_scene
 
-    scene = load_scene(args.scene)
-    check_endpoints(scene)
+    scene = load_scene(args.scene)  # checks the start and goal collisions too
     show_scene(scene, args.html, visual=args.visual)
     print(args.html)
     return EXIT_OK

@@ -40,5 +40,15 @@ class SceneError(Apf3dError, ValueError):
         super().__init__(f"{where}: {key}: {reason}" if key else f"{where}: {reason}")
 
 
-class StartInCollision(SceneError):
-    """The start or goal configuration collides: names the link and the obstacle."""
+class EndpointInCollision(SceneError):
+    """The start or the goal configuration collides: names the link and the obstacle (or the
+    other link). Catch it for either; :class:`StartInCollision` and :class:`GoalInCollision`
+    tell them apart."""
+
+
+class StartInCollision(EndpointInCollision):
+    """The start configuration collides: names the link and the obstacle."""
+
+
+class GoalInCollision(EndpointInCollision):
+    """The (joint) goal configuration collides: names the link and the obstacle."""

@@ -8,7 +8,7 @@ import pinocchio as pin
 import pytest
 
 from apf3d.collision.distance import DistanceModel, point_jacobians, point_rows
-from apf3d.problems.scene import Obstacle
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.robots.robot import PLANAR3_LINK_LENGTHS, PLANAR3_LINK_RADIUS
 
 

@@ -98,8 +98,9 @@ def test_joint_moment_matches_frame_jacobians(panda):
 @pytest.mark.parametrize("goal_kind", ["joint", "position"])
 def test_total_moment_is_minus_gradient_of_total_potential(panda, goal_kind):
     """The planner's M (attraction, repulsion incl. self, limits, joint attraction) is -dU/dq."""
+    from apf3d.geometry.obstacle import Obstacle
     from apf3d.planning.apf import PlannerOptions, PotentialField
-    from apf3d.problems.scene import Goal, Obstacle
+    from apf3d.problems.scene import Goal
 
     rng = np.random.default_rng(7)
     obstacles = [Obstacle(name=f"s{i}", type="sphere", position=p, radius=0.05)

@@ -108,7 +108,7 @@ def test_unsupported_shapes_and_contact_go_to_coal(panda):
 
 def test_the_distance_model_agrees_with_coal_pair_by_pair(panda):
     from apf3d.collision.distance import DistanceModel
-    from apf3d.problems.scene import Obstacle
+    from apf3d.geometry.obstacle import Obstacle
 
     rng = np.random.default_rng(7)
     obstacles = [Obstacle(name=f"c{i}", type="cylinder", position=p, radius=0.04, length=0.3)

@@ -413,7 +413,7 @@ def test_missing_goal_joint(tmp_path: pathlib.Path) -> None:
         ("[0.5, 0.5, 0.5]", "[0.5, abc, 0.5]", r"dimensions\[1\]: expected a finite number"),
         ("[0.5, 0.5, 0.5]", "[0.5, .nan, 0.5]", r"dimensions\[1\]: expected a finite number"),
         ("orientation: [0, 0, 0, 1]", "orientation: [0, 0, 0]", r"orientation: expected 4"),
-        ("orientation: [0, 0, 0, 1]", "orientation: [0, 0, 0, 0]", r"zero length"),
+        ("orientation: [0, 0, 0, 1]", "orientation: [0, 0, 0, 0]", r"zero quaternion"),
         ("position: [0, 0, 0]", "position: 3", r"position: expected a list or mapping"),
         ("id: wall", "name: wall", r"collision_objects\[0\]\.id: missing key"),
     ],

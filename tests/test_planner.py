@@ -11,7 +11,8 @@ from conftest import SCENES
 import apf3d
 from apf3d import PlannerOptions, PlanStatus, load_scene, plan, validate_path
 from apf3d.exceptions import InvalidParameter
-from apf3d.problems.scene import Goal, Obstacle, Scene
+from apf3d.geometry.obstacle import Obstacle
+from apf3d.problems.scene import Goal, Scene
 
 SCENE_FILES = sorted(SCENES.glob("*.toml"))
 

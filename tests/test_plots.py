@@ -10,7 +10,8 @@ from conftest import SCENES
 
 from apf3d import PlanStatus, load_scene, plan
 from apf3d.exceptions import InvalidParameter
-from apf3d.problems.scene import Goal, Obstacle, Scene
+from apf3d.geometry.obstacle import Obstacle
+from apf3d.problems.scene import Goal, Scene
 from apf3d.viz import plots
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -47,7 +47,8 @@ import apf3d
 from apf3d import PlannerOptions, plan, validate_path
 from apf3d.cli import main
 from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError, StartInCollision
-from apf3d.problems.scene import Goal, Obstacle, Scene, load_scene, scene_from_dict
+from apf3d.geometry.obstacle import Obstacle
+from apf3d.problems.scene import Goal, Scene, load_scene, scene_from_dict
 from apf3d.tools.stress import to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -1212,7 +1213,7 @@ def test_obstacles_beyond_the_scene_bounds_in_python(planar: Scene) -> None:
 
 
 def test_a_long_run_keeps_moving_obstacles_in_range() -> None:
-    from apf3d.problems.scene import FAR_AWAY
+    from apf3d.geometry.obstacle import FAR_AWAY
 
     obs = Obstacle(name="o", type="sphere", position=np.zeros(3), radius=0.1,
                    velocity=np.array([1e3, -1e3, 0.0]))

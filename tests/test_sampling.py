@@ -14,10 +14,11 @@ pytest.importorskip("ompl")
 from apf3d import PlanStatus, load_scene, validate_path  # noqa: E402
 from apf3d.collision.validate import CollisionChecker  # noqa: E402
 from apf3d.exceptions import InvalidParameter  # noqa: E402
+from apf3d.geometry.obstacle import Obstacle  # noqa: E402
 from apf3d.geometry.paths import sample_order  # noqa: E402
 from apf3d.planning.rrtconnect import plan_rrtconnect  # noqa: E402
 from apf3d.planning.shortcut import segment_is_free, shortcut, subdivide  # noqa: E402
-from apf3d.problems.scene import Goal, Obstacle  # noqa: E402
+from apf3d.problems.scene import Goal  # noqa: E402
 from apf3d.result import path_length  # noqa: E402
 
 SCENES = Path(__file__).parent.parent / "scenes"

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from apf3d.exceptions import Apf3dError, SceneError
+from apf3d.geometry.obstacle import OBSTACLE_TYPES
 from apf3d.problems.scene import (
-    OBSTACLE_TYPES,
     load_any,
     load_problem_entry,
     load_problem_set,
@@ -154,6 +154,7 @@ def test_valid_toml_scene_with_every_obstacle_type(scene_dir: Path,
     data = base_scene()
     data["description"] = "every obstacle type"
     data["obstacles"][0]["quaternion_xyzw"] = [0.0, 0.0, 1.0, 1.0]  # normalised on load
+    data["obstacles"][0]["position"] = [0.9, 0.0, 0.1]  # turned, the table would hit the base
     data["planner"] = {"max_iterations": 500, "repulsive_gain": 0.001}
     path = write_scene(scene_dir, data)
     monkeypatch.chdir(scene_dir.parent)  # the mesh is relative to the scene file, not the cwd

@@ -1,20 +1,18 @@
-"""Tests of apf3d.collision.validate: dense path validation and start/goal collision checks
-(Panda)."""
+"""Tests of apf3d.collision.validate: dense path validation on the exact geometry (Panda)."""
 
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from apf3d.collision.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
-from apf3d.exceptions import DimensionMismatch, InvalidParameter, SceneError, StartInCollision
-from apf3d.planning.apf import plan
-from apf3d.problems.scene import Obstacle, Scene, load_scene, scene_from_dict
+from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
+from apf3d.exceptions import DimensionMismatch, InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
+from apf3d.problems.scene import Scene, scene_from_dict
 from apf3d.result import Collision, Validation
 
 READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # hand at about (0.31, 0, 0.49)
@@ -149,61 +147,10 @@ def test_nan_resolution(wall_scene: Scene) -> None:
         validate_path(wall_scene.robot, wall_scene, path, resolution=math.nan)
 
 
-# ----------------------------------------------------------------------------- check_endpoints
-def test_free_endpoints_pass(wall_scene: Scene) -> None:
-    check_endpoints(wall_scene)  # no error
-
-
-def test_start_inside_an_obstacle(tmp_path: Path) -> None:
-    path = tmp_path / "start.toml"
-    path.write_text(f"""
-name = "start_in_ball"
-robot = "panda"
-start = {list(READY)}
-[goal]
-q = {ready(-0.8).tolist()}
-[[obstacles]]
-name = "ball"
-type = "sphere"
-position = [0.31, 0.0, 0.49]
-radius = 0.05
-""")
-    scene = load_scene(path)
-    with pytest.raises(StartInCollision,
-                       match=f"^{re.escape(str(path))}: start: start configuration is in "
-                             r"collision: link panda_\w+ collides with obstacle ball$") as info:
-        check_endpoints(scene)
-    assert info.value.key == "start" and info.value.file == str(path)
-    assert isinstance(info.value, SceneError)
-    with pytest.raises(StartInCollision, match=r"start\.toml: start: .*obstacle ball"):
-        plan(scene)  # the planner refuses it before planning
-
-
-def test_goal_in_collision(wall_scene: Scene) -> None:
-    scene = make_scene([WALL, FAR], ready(-0.8), ready(0.0))
-    with pytest.raises(StartInCollision,
-                       match=r"^validate: goal\.q: goal configuration is in collision: "
-                             r"link panda_\w+ collides with obstacle wall$") as info:
-        check_endpoints(scene)
-    assert info.value.key == "goal.q"
-
-
-def test_self_colliding_start_names_both_links(wall_scene: Scene) -> None:
-    scene = make_scene([FAR], SELF_COLLIDING, ready(-0.8))
-    with pytest.raises(StartInCollision,
-                       match=r"start configuration is in collision: link panda_\w+ collides "
-                             r"with link panda_\w+$"):
-        check_endpoints(scene)
-
-
-def test_position_goal_only_checks_the_start(wall_scene: Scene) -> None:
-    scene = scene_from_dict({"name": "p", "robot": "panda", "start": list(ready(-0.8)),
-                             "goal": {"position": [0.3, 0.0, 0.45]}, "obstacles": [WALL]})
-    check_endpoints(scene)  # the goal position is inside the wall, but it is not a configuration
-
-
-def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path, wall_scene: Scene) -> None:
-    """A BVH mesh obstacle (an OBJ cube of half side 5 cm) around the hand is found."""
+# ----------------------------------------------------------------------------- mesh obstacles
+def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path) -> None:
+    """A BVH mesh obstacle (an OBJ cube of half side 5 cm) around the hand is found (the start
+    and goal checks at load: tests/test_checks.py)."""
     corners = [[(1 if i & b else -1) * 0.05 for b in (1, 2, 4)] for i in range(8)]
     quads = [(0, 2, 6, 4), (1, 5, 7, 3), (0, 4, 5, 1), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5)]
     lines = ["v {} {} {}".format(*c) for c in corners]
@@ -212,12 +159,23 @@ def test_mesh_obstacle_collides_as_exact_geometry(tmp_path: Path, wall_scene: Sc
     cube = {"name": "cube", "type": "mesh", "file": "cube.obj", "position": [0.31, 0.0, 0.49]}
     scene = scene_from_dict({"name": "m", "robot": "panda", "start": list(ready(-0.8)),
                              "goal": {"q": READY}, "obstacles": [cube]},
-                            file=tmp_path / "m.toml")
+                            file=tmp_path / "m.toml", check_collisions=False)
     assert isinstance(scene.obstacles[0], Obstacle)
-    with pytest.raises(StartInCollision, match=r"m\.toml: goal\.q: .*obstacle cube$"):
-        check_endpoints(scene)
     result = validate_path(scene.robot, scene, np.array([ready(-0.8), READY]))
     assert not result.valid and result.collision.other == "cube"
+
+
+def test_validate_path_takes_anything_with_obstacles(wall_scene: Scene) -> None:
+    """validate_path reads ``.obstacles`` of any object (a Protocol: the collision layer does
+    not import the problems')."""
+
+    class Holder:
+        obstacles = wall_scene.obstacles
+
+    path = np.array([ready(-0.6), ready(0.6)])
+    held = validate_path(wall_scene.robot, Holder(), path)
+    assert not held.valid and held.collision.other == "wall"
+    assert str(held.collision) == str(validate_path(wall_scene.robot, wall_scene, path).collision)
 
 
 def test_broad_phase_agrees_with_every_pair(panda):
@@ -226,7 +184,6 @@ def test_broad_phase_agrees_with_every_pair(panda):
     import pinocchio as pin
 
     from apf3d.collision.validate import CollisionChecker
-    from apf3d.problems.scene import Obstacle
 
     rng = np.random.default_rng(2)
     obstacles = [Obstacle(name=f"b{i}", type="box", position=p,

@@ -45,8 +45,8 @@ from numba import njit
 
 from apf3d.geometry import gjk
 from apf3d.geometry.kinematics import Kinematics, forward_chain
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.options import CONTROL_POINT_MODES
-from apf3d.problems.scene import Obstacle
 from apf3d.robots.robot import Robot
 
 

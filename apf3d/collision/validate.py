@@ -9,15 +9,18 @@ between two checks, and runs boolean collision checks (environment and self).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
 
 import coal
 import numpy as np
 import pinocchio as pin
 
-from apf3d.exceptions import DimensionMismatch, InvalidParameter, StartInCollision
+from apf3d.exceptions import DimensionMismatch, InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import check_path, dense_samples, step_counts
-from apf3d.problems.scene import Obstacle, Scene
 from apf3d.result import Collision, Validation
+from apf3d.robots.robot import LIMIT_TOLERANCE as LIMIT_TOLERANCE  # the limits' slack
 from apf3d.robots.robot import Robot
 
 #: Default maximum joint motion (rad) between two collision checks.
@@ -27,8 +30,16 @@ RESOLUTION = 0.01
 MIN_RESOLUTION, MAX_RESOLUTION = 1e-6, 1e6
 #: Most collision checks one :func:`validate_path` call may need (minutes of checks).
 MAX_CHECKS = 10**7
-#: Rows may leave the joint limits by this much (rad or m) (the start and goal checks' slack).
-LIMIT_TOLERANCE = 1e-9
+
+
+@runtime_checkable
+class HasObstacles(Protocol):
+    """Anything with obstacles (a :class:`~apf3d.problems.scene.Scene`): what
+    :func:`validate_path` checks against, without this layer importing the problems'."""
+
+    @property
+    def obstacles(self) -> Sequence[Obstacle]:
+        """The obstacles."""
 
 
 class CollisionChecker:
@@ -163,7 +174,7 @@ def _transform(pose: pin.SE3) -> coal.Transform3s:
     return coal.Transform3s(pose.rotation, pose.translation)
 
 
-def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obstacle],
+def validate_path(robot: Robot, scene: HasObstacles | Sequence[Obstacle],
                   path: np.ndarray, resolution: float = RESOLUTION,
                   self_collision: bool = True, t: np.ndarray | None = None) -> Validation:
     """Check a joint path for collisions on the exact geometry.
@@ -193,7 +204,7 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
         raise InvalidParameter(f"validating this path at resolution {resolution:.3g} needs "
                                f"{checks:.3g} collision checks, more than {MAX_CHECKS:.0e}: "
                                "use a coarser resolution")
-    obstacles = scene.obstacles if isinstance(scene, Scene) else tuple(scene)
+    obstacles = tuple(scene.obstacles if isinstance(scene, HasObstacles) else scene)
     if any(o.is_moving for o in obstacles):
         if t is None:
             raise InvalidParameter("the scene has moving obstacles: give the row times t")
@@ -206,12 +217,10 @@ def validate_path(robot: Robot, scene: Scene | tuple[Obstacle, ...] | list[Obsta
 
 def _checked_path(robot: Robot, path: object) -> np.ndarray:
     arr = check_path(path, robot.nq)
-    outside = (arr < robot.lower - LIMIT_TOLERANCE) | (arr > robot.upper + LIMIT_TOLERANCE)
-    if np.any(outside):
-        row, j = (int(k) for k in np.argwhere(outside)[0])
-        raise InvalidParameter(
-            f"path row {row}: joint {robot.joint_names[j]} = {arr[row, j]:.6g} is outside its "
-            f"limits [{robot.lower[j]:.6g}, {robot.upper[j]:.6g}]")
+    outside = robot.first_outside_limits(arr)
+    if outside is not None:
+        row, j = outside
+        raise InvalidParameter(f"path row {row}: {robot.outside_limits_message(j, arr[row, j])}")
     return arr
 
 
@@ -227,23 +236,3 @@ def _checked_resolution(resolution: object) -> float:
         raise InvalidParameter(f"resolution must be within [{MIN_RESOLUTION:.0e}, "
                                f"{MAX_RESOLUTION:.0e}] rad, got {resolution!r}")
     return value
-
-
-def check_endpoints(scene: Scene) -> None:
-    """Raise :class:`StartInCollision` if the start (at t = 0) or a joint goal (against the
-    static obstacles: when the arm gets there, moving ones may be elsewhere) collides."""
-    checker = CollisionChecker(scene.robot, scene.obstacles)
-    checker.set_time(0.0)
-    items = [("start", scene.start, checker)]
-    if scene.goal.q is not None:
-        static = CollisionChecker(scene.robot, [o for o in scene.obstacles if not o.is_moving])
-        items.append(("goal.q", scene.goal.q, static))
-    for key, q, check in items:
-        hit = check.first_collision(q)
-        if hit is not None:
-            link, other, is_self = hit
-            kind = "link" if is_self else "obstacle"
-            raise StartInCollision(
-                str(scene.source) if scene.source else scene.name, key,
-                f"{key.split('.')[0]} configuration is in collision: link {link} "
-                f"collides with {kind} {other}")

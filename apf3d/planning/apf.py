@@ -44,7 +44,8 @@ from apf3d.planning.potential import (  # noqa: F401
     PotentialField,
     warm_up,
 )
-from apf3d.problems.scene import Goal, Scene, out_of_bounds
+from apf3d.problems.checks import check_endpoints, checked_scene
+from apf3d.problems.scene import Goal, Scene
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
 
 
@@ -102,16 +103,18 @@ def plan(
         A :class:`~apf3d.result.PlanResult`. Not reaching the goal is a status, not an error.
 
     Raises:
-        InvalidParameter: bad options.
-        StartInCollision: the start or the goal collides (names the link and the obstacle).
+        InvalidParameter: bad options, or a scene built in Python with invalid values (the
+            checks of :mod:`apf3d.problems.checks`, which the loaders run too).
+        StartInCollision: the start collides (names the link and the obstacle).
+        GoalInCollision: the joint goal collides.
     """
     opts = _resolve_options(scene, options)
     if validate is not None:
         opts = dataclasses.replace(opts, validate=validate)
-    from apf3d.collision.validate import check_endpoints, validate_path
+    from apf3d.collision.validate import validate_path
 
     robot = scene.robot
-    scene = _checked_scene(scene)
+    scene = checked_scene(scene)
     start = scene.start
     check_endpoints(scene)
     warm_up()  # once per process, before the clock: loading the compiled kernels is not planning
@@ -142,52 +145,6 @@ def plan(
         events=tuple(descent.events),
         t=times,
     )
-
-
-def _checked_scene(scene: Scene) -> Scene:
-    """A scene built in Python gets the checks a scene file gets (start, goal, obstacles)."""
-    robot = scene.robot
-    start = robot.check_configuration(scene.start, "start")
-    goal = scene.goal
-    if (goal.q is None) == (goal.position is None):
-        raise InvalidParameter("goal: give exactly one of goal.q and goal.position")
-    if goal.q is not None:
-        goal = dataclasses.replace(goal, q=robot.check_configuration(goal.q, "goal.q"))
-    else:
-        goal = dataclasses.replace(goal, position=_finite_vector(goal.position, 3,
-                                                                 "goal.position"))
-        if goal.orientation_xyzw is not None:
-            quat = _finite_vector(goal.orientation_xyzw, 4, "goal.orientation_xyzw")
-            if np.linalg.norm(quat) < 1e-9:
-                raise InvalidParameter("goal.orientation_xyzw is a zero quaternion")
-    for obs in scene.obstacles:
-        _check_obstacle(obs)
-    return dataclasses.replace(scene, start=start, goal=goal)
-
-
-def _finite_vector(value: Any, n: int, what: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidParameter(f"{what} must be {n} numbers, got {value!r}") from exc
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise InvalidParameter(f"{what} must be {n} finite numbers, got {value!r}")
-    return arr
-
-
-def _check_obstacle(obs: Any) -> None:
-    _finite_vector(obs.position, 3, f"obstacle {obs.name}: position")
-    sizes = {"sphere": ("radius",), "box": ("half_extents",), "cylinder": ("radius", "length"),
-             "capsule": ("radius", "length"), "mesh": ()}.get(obs.type)
-    if sizes is None:
-        raise InvalidParameter(f"obstacle {obs.name}: unknown type {obs.type!r}")
-    for key in sizes:
-        value = np.asarray(getattr(obs, key), dtype=float)
-        if not np.all(np.isfinite(value)) or np.any(value <= 0):
-            raise InvalidParameter(f"obstacle {obs.name}: {key} must be positive, got {value}")
-    bad = out_of_bounds(obs)  # the loader's check: coal fails on obstacles light years away
-    if bad is not None:
-        raise InvalidParameter(f"obstacle {obs.name}: {bad[0]}: {bad[1]}")
 
 
 def _make_descent(field: PotentialField, scene: Scene, start: np.ndarray,

@@ -13,10 +13,11 @@ import numpy as np
 from numba import njit
 
 from apf3d.collision.distance import Contacts, DistanceModel, DistanceQuery, world_points
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import samples_pass, segment_point, segment_steps
 from apf3d.options import PlannerOptions
 from apf3d.planning import fields
-from apf3d.problems.scene import Goal, Obstacle
+from apf3d.problems.scene import Goal
 from apf3d.robots.robot import ControlPoint, Robot
 
 #: Smallest step scale of the backtracking line search.

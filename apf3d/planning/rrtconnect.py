@@ -33,10 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from apf3d.collision.validate import RESOLUTION, CollisionChecker, check_endpoints, validate_path
+from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
 from apf3d.exceptions import InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.planning.shortcut import SUBDIVIDE_STEP, segment_is_free, shortcut, subdivide
-from apf3d.problems.scene import Obstacle, Scene
+from apf3d.problems.checks import check_endpoints
+from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult, PlanStatus
 from apf3d.robots.robot import Robot
 

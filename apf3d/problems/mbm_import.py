@@ -48,6 +48,7 @@ from types import ModuleType
 from typing import Any
 
 from apf3d.exceptions import RobotNotFound, SceneError
+from apf3d.problems.checks import quaternion_problem
 from apf3d.result import write_text_atomic
 
 __all__ = ["FORMAT", "ROBOTS", "SOURCE", "RobotSpec", "convert_mbm"]
@@ -446,11 +447,13 @@ def _pose(pose: Any, file: str, path: str) -> tuple[list[float], list[float]]:
 
 
 def _unit(quaternion: list[float], file: str, key: str) -> list[float]:
-    """Normalise a quaternion, twice (see the module notes), or raise if it is zero."""
+    """Normalise a quaternion, twice (see the module notes), or raise if it is zero (the test of
+    the scene loader, :func:`~apf3d.problems.checks.quaternion_problem`)."""
     for _ in range(2):
+        bad = quaternion_problem(quaternion, key)
+        if bad is not None:
+            raise SceneError(file, *bad)
         norm = math.sqrt(sum(c * c for c in quaternion))
-        if not norm > 1e-12:
-            raise SceneError(file, key, f"quaternion {quaternion} has zero length")
         quaternion = [c / norm for c in quaternion]
     return quaternion
 

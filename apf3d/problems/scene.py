@@ -3,12 +3,14 @@
 Files are validated strictly: every error is a :class:`~apf3d.exceptions.SceneError` naming the
 file, the key and the reason (unknown keys, wrong types or lengths, non-finite numbers,
 non-positive sizes, zero quaternions, unknown robots or obstacle types, missing mesh files, start
-or goal outside the joint limits). Whether the start or goal collides is checked by
-:func:`apf3d.collision.validate.check_endpoints`, which needs the collision geometry.
+or goal outside the joint limits, and a start or joint goal in collision:
+:class:`~apf3d.exceptions.StartInCollision`, :class:`~apf3d.exceptions.GoalInCollision`). The
+checks of the values are :mod:`apf3d.problems.checks`, which :func:`apf3d.plan` runs too.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -19,138 +21,33 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import coal
 import numpy as np
-import pinocchio as pin
 
 from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError
-from apf3d.geometry import meshes
+from apf3d.geometry import meshes, shapes
+from apf3d.geometry.obstacle import SIZE_KEYS
+from apf3d.geometry.obstacle import Obstacle as Obstacle  # its old home: apf3d.problems.scene
 from apf3d.options import PlannerOptions
+from apf3d.problems.checks import (
+    Problem,
+    check_endpoints,
+    configuration_problem,
+    duplicate_name,
+    goal_problem,
+    obstacle_problem,
+    quaternion_problem,
+    scale_problem,
+    type_problem,
+    unit_quaternion,
+)
 from apf3d.robots.robot import EXAMPLE_ROBOTS, Robot
 
-OBSTACLE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
-_SIZE_KEYS = {
-    "sphere": ("radius",),
-    "box": ("half_extents",),
-    "cylinder": ("radius", "length"),
-    "capsule": ("radius", "length"),
-    "mesh": ("file",),
-}
 _OBSTACLE_KEYS = {"name", "type", "position", "quaternion_xyzw", "radius", "half_extents",
                   "length", "file", "scale", "color", "velocity", "angular_velocity",
                   "waypoints"}
 _SCENE_KEYS = {"name", "robot", "start", "goal", "obstacles", "planner", "description"}
 _ROBOT_KEYS = {"name", "urdf", "srdf", "package_dirs", "locked_joints", "end_effector"}
 _GOAL_KEYS = {"q", "position", "orientation_xyzw"}
-
-#: Largest |coordinate| (m) of an obstacle's position or waypoint. Far beyond any arm's reach;
-#: coal's bounding volumes collapse in float64 around 1e15 m.
-MAX_COORDINATE = 1e6
-#: Largest speed (m/s) of an obstacle's velocity.
-MAX_SPEED = 1e3
-#: Largest angular speed (rad/s) of an obstacle's angular velocity.
-MAX_ANGULAR_SPEED = 1e3
-#: A moving obstacle is held within this box (m) however long it moves (see
-#: :meth:`Obstacle.placement_at`).
-FAR_AWAY = 1e9
-#: Mesh scale factors must lie within these bounds.
-MIN_SCALE, MAX_SCALE = 1e-6, 1e6
-#: Sizes (m) of primitive obstacles (radius, length, half extents) must lie within these bounds:
-#: coal's bounding-volume trees fail on a sphere of radius 5e-324 m.
-MIN_SIZE, MAX_SIZE = 1e-6, 1e6
-
-
-@dataclass(frozen=True, eq=False)
-class Obstacle:
-    """A static obstacle in the world (robot base) frame.
-
-    Attributes:
-        name: unique name within the scene.
-        type: one of ``sphere | box | cylinder | capsule | mesh``.
-        position: centre (m), shape (3,).
-        quaternion_xyzw: orientation, unit quaternion (x, y, z, w).
-        radius: sphere/cylinder/capsule radius (m).
-        half_extents: box half side lengths (m), shape (3,).
-        length: cylinder/capsule full length along local z (m).
-        file: mesh file (absolute path once loaded).
-        scale: mesh scale factors, shape (3,).
-    """
-
-    name: str
-    type: str
-    position: np.ndarray
-    quaternion_xyzw: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
-    radius: float = 0.0
-    half_extents: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    length: float = 0.0
-    file: Path | None = None
-    scale: np.ndarray = field(default_factory=lambda: np.ones(3))
-    velocity: np.ndarray | None = None
-    angular_velocity: np.ndarray | None = None
-    waypoints: np.ndarray | None = None
-
-    @property
-    def is_moving(self) -> bool:
-        """True when the obstacle has a velocity or waypoints."""
-        return self.velocity is not None or self.angular_velocity is not None or \
-            self.waypoints is not None
-
-    def placement_at(self, t: float) -> pin.SE3:
-        """World pose at time ``t`` (s): constant linear and angular velocity (about the
-        obstacle's centre, world frame), or linear interpolation between timed waypoints
-        (held before the first and after the last). An obstacle moving at constant velocity
-        stops at :data:`FAR_AWAY` m from the origin (long after it left every arm's reach;
-        coal's bounding volumes fail further out)."""
-        base = self.placement
-        if not self.is_moving:
-            return base
-        if self.waypoints is not None:
-            wp = self.waypoints
-            pos = np.array([np.interp(t, wp[:, 0], wp[:, k]) for k in (1, 2, 3)])
-            return pin.SE3(base.rotation, pos)
-        pos = base.translation + (self.velocity if self.velocity is not None else 0.0) * t
-        pos = np.clip(pos, -FAR_AWAY, FAR_AWAY)
-        rot = base.rotation
-        if self.angular_velocity is not None:
-            rot = pin.exp3(np.asarray(self.angular_velocity, dtype=float) * t) @ rot
-        return pin.SE3(rot, np.asarray(pos, dtype=float))
-
-    @property
-    def placement(self) -> pin.SE3:
-        """World pose of the obstacle."""
-        x, y, z, w = (float(v) for v in self.quaternion_xyzw)
-        quat = pin.Quaternion(w, x, y, z)
-        quat.normalize()
-        return pin.SE3(quat.matrix(), np.asarray(self.position, dtype=float))
-
-    def geometry(self) -> coal.CollisionGeometry:
-        """The exact coal shape (a BVH for meshes)."""
-        if self.type == "sphere":
-            return coal.Sphere(self.radius)
-        if self.type == "box":
-            return coal.Box(*(2.0 * np.asarray(self.half_extents)))
-        if self.type == "cylinder":
-            return coal.Cylinder(self.radius, self.length)
-        if self.type == "capsule":
-            return coal.Capsule(self.radius, self.length)
-        return _load_mesh(str(self.file), tuple(float(s) for s in self.scale))
-
-    def convex_geometry(self) -> coal.CollisionGeometry:
-        """A convex shape for distance queries: the primitive, or the hull of a mesh."""
-        shape = self.geometry()
-        if isinstance(shape, coal.BVHModelBase):
-            return meshes.convex_hull(shape)  # thickened when flat (qhull crashes on those)
-        return shape
-
-    def to_dict(self) -> dict[str, Any]:
-        """The obstacle as problem-set/1 keys."""
-        out: dict[str, Any] = {"name": self.name, "type": self.type,
-                               "position": np.asarray(self.position).tolist(),
-                               "quaternion_xyzw": np.asarray(self.quaternion_xyzw).tolist()}
-        for key in _SIZE_KEYS[self.type]:
-            value = getattr(self, key)
-            out[key] = str(value) if key == "file" else np.asarray(value).tolist()
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -197,7 +94,9 @@ def load_scene(path: str | Path) -> Scene:
     """Read and validate a TOML scene file (one problem).
 
     Raises:
-        SceneError: the file is missing, unreadable or invalid (names file, key, reason).
+        SceneError: the file is missing, unreadable or invalid (names file, key, reason); a
+            :class:`~apf3d.exceptions.StartInCollision` or
+            :class:`~apf3d.exceptions.GoalInCollision` when the start or joint goal collides.
         InvalidParameter: ``path`` is not a path.
     """
     path = _as_path(path)
@@ -269,8 +168,22 @@ def load_any(path: str | Path) -> list[Scene]:
     return [load_scene(path)]
 
 
-def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None) -> Scene:
-    """Validate a scene given as a dict with the TOML keys (see the README)."""
+def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None, *,
+                    check_collisions: bool = True) -> Scene:
+    """Validate a scene given as a dict with the TOML keys (see the README).
+
+    Args:
+        data: the scene's keys.
+        file: the file it came from (error messages name it; relative mesh paths resolve
+            against its folder).
+        check_collisions: also check that the start and a joint goal are collision-free (a
+            draft scene, whose start and goal are placeholders, may skip it).
+
+    Raises:
+        SceneError: an invalid value (names the file, the key and the reason);
+            :class:`~apf3d.exceptions.StartInCollision` or
+            :class:`~apf3d.exceptions.GoalInCollision` for a start or goal in collision.
+    """
     ctx = _Ctx(Path(file) if file is not None else None)
     if not isinstance(data, Mapping):
         raise SceneError(ctx.name, None, "a scene must be a table/dict")
@@ -283,8 +196,11 @@ def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None) -> 
     goal = _goal(ctx, robot, data.get("goal"))
     obstacles = _obstacles(ctx, data.get("obstacles", []), "obstacles")
     planner = _planner_table(ctx, data.get("planner", {}), "planner")
-    return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
-                 planner=dict(planner), source=ctx.path, set_name=name)
+    scene = Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
+                  planner=dict(planner), source=ctx.path, set_name=name)
+    if check_collisions:
+        check_endpoints(scene)
+    return scene
 
 
 # ---------------------------------------------------------------------- validation helpers
@@ -428,66 +344,54 @@ def _check_joint_names(ctx: _Ctx, data: Mapping[str, Any], robot: Robot) -> None
         raise ctx.error("joint_names", f"must be {list(robot.joint_names)}, got {names!r}")
 
 
+def _check(ctx: _Ctx, problem: Problem | None, prefix: str = "") -> None:
+    """Raise a problem found by :mod:`apf3d.problems.checks` as this file's SceneError."""
+    if problem is not None:
+        raise ctx.error(_join(prefix, problem[0]), problem[1])
+
+
 def _configuration(ctx: _Ctx, robot: Robot, value: Any, key: str) -> np.ndarray:
+    q = _joint_values(ctx, robot, value, key)
+    _check(ctx, configuration_problem(robot, q, key))
+    return q
+
+
+def _joint_values(ctx: _Ctx, robot: Robot, value: Any, key: str) -> np.ndarray:
     if value is None:
         raise ctx.error(key, f"missing ({robot.nq} joint values)")
-    q = ctx.vector(value, key, robot.nq)
-    bad = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
-    if bad.size:
-        j = int(bad[0])
-        raise ctx.error(f"{key}[{j}]", f"joint {robot.joint_names[j]} = {q[j]:.6g} is outside its "
-                        f"limits [{robot.lower[j]:.6g}, {robot.upper[j]:.6g}]")
-    return q
+    return ctx.vector(value, key, robot.nq)
 
 
 def _goal(ctx: _Ctx, robot: Robot, value: Any) -> Goal:
     if not isinstance(value, Mapping):
         raise ctx.error("goal", "missing or not a table (goal.q or goal.position)")
     ctx.keys(value, _GOAL_KEYS, "goal")
-    if ("q" in value) == ("position" in value):
-        raise ctx.error("goal", "give exactly one of goal.q and goal.position")
-    if "q" in value:
-        if "orientation_xyzw" in value:
-            raise ctx.error("goal.orientation_xyzw", "only allowed with goal.position")
-        return Goal(q=_configuration(ctx, robot, value["q"], "goal.q"))
-    position = ctx.vector(value["position"], "goal.position", 3)
-    orientation = None
-    if "orientation_xyzw" in value:
-        orientation = _quaternion(ctx, value["orientation_xyzw"], "goal.orientation_xyzw")
-    return Goal(position=position, orientation_xyzw=orientation)
+    goal = Goal(
+        q=_joint_values(ctx, robot, value["q"], "goal.q") if "q" in value else None,
+        position=ctx.vector(value["position"], "goal.position", 3) if "position" in value
+        else None,
+        orientation_xyzw=ctx.vector(value["orientation_xyzw"], "goal.orientation_xyzw", 4)
+        if "orientation_xyzw" in value else None)
+    _check(ctx, goal_problem(robot, goal))
+    if goal.orientation_xyzw is None:
+        return goal
+    return dataclasses.replace(goal, orientation_xyzw=unit_quaternion(goal.orientation_xyzw))
 
 
 def _quaternion(ctx: _Ctx, value: Any, key: str) -> np.ndarray:
     quat = ctx.vector(value, key, 4)
-    out = unit_quaternion(quat)
-    if out is None:
-        raise ctx.error(key, "zero quaternion")
-    return out
-
-
-def unit_quaternion(quat: np.ndarray) -> np.ndarray | None:
-    """``quat`` normalised, or None for a zero quaternion (norm below 1e-9). Huge components
-    (beyond ~1e154, where the norm overflows) are divided by the largest one first."""
-    quat = np.asarray(quat, dtype=float)
-    big = float(np.max(np.abs(quat)))
-    if big > 1e150:  # the norm would overflow (then it is at least 1 after the division)
-        quat = quat / big
-    norm = float(np.linalg.norm(quat))
-    if norm < 1e-9:
-        return None
-    return quat / norm
+    _check(ctx, quaternion_problem(quat, key))
+    return unit_quaternion(quat)  # type: ignore[return-value]  # not None: checked
 
 
 def _obstacles(ctx: _Ctx, value: Any, key: str) -> tuple[Obstacle, ...]:
     if not isinstance(value, list):
         raise ctx.error(key, "must be a list of tables")
-    out = [_obstacle(ctx, item, f"{key}[{i}]") for i, item in enumerate(value)]
-    seen: set[str] = set()
-    for i, obs in enumerate(out):
-        if obs.name in seen:
-            raise ctx.error(f"{key}[{i}].name", f"duplicate obstacle name {obs.name!r}")
-        seen.add(obs.name)
-    return tuple(out)
+    out = tuple(_obstacle(ctx, item, f"{key}[{i}]") for i, item in enumerate(value))
+    dup = duplicate_name(out)
+    if dup is not None:
+        raise ctx.error(f"{key}[{dup[0]}].name", dup[1])
+    return out
 
 
 def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
@@ -495,87 +399,38 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
         raise ctx.error(key, f"must be a table, got {item!r}")
     ctx.keys(item, _OBSTACLE_KEYS, key)
     name = ctx.string(item, "name", key)
-    kind = item.get("type")
-    if kind not in OBSTACLE_TYPES:
-        raise ctx.error(f"{key}.type", f"unknown obstacle type {kind!r}; valid types: "
-                        f"{', '.join(OBSTACLE_TYPES)}")
-    for size_key in _SIZE_KEYS[kind]:
-        if size_key not in item:
-            raise ctx.error(f"{key}.{size_key}", f"missing (required for a {kind})")
-    extra = {"radius", "half_extents", "length", "file", "scale"} - set(_SIZE_KEYS[kind])
-    if kind == "mesh":
-        extra.discard("scale")
-    for k in extra & set(item):
-        raise ctx.error(f"{key}.{k}", f"not a key of a {kind}")
+    _check(ctx, type_problem(item.get("type")), key)
+    kind = str(item["type"])
+    _check_size_keys(ctx, item, key, kind)
     args: dict[str, Any] = {"name": name, "type": kind}
     args.update(_motion_args(ctx, item, key))
     if "position" in item or "waypoints" not in item:
         args["position"] = ctx.vector(item.get("position"), f"{key}.position", 3)
     if "quaternion_xyzw" in item:
-        quat_key = f"{key}.quaternion_xyzw"
-        args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"], quat_key)
-    if "radius" in _SIZE_KEYS[kind]:
-        args["radius"] = ctx.number(item["radius"], f"{key}.radius", positive=True)
-    if "length" in _SIZE_KEYS[kind]:
-        args["length"] = ctx.number(item["length"], f"{key}.length", positive=True)
+        args["quaternion_xyzw"] = _quaternion(ctx, item["quaternion_xyzw"],
+                                              f"{key}.quaternion_xyzw")
+    for size_key in ("radius", "length"):
+        if size_key in SIZE_KEYS[kind]:
+            args[size_key] = ctx.number(item[size_key], f"{key}.{size_key}")
     if kind == "box":
-        args["half_extents"] = ctx.vector(item["half_extents"], f"{key}.half_extents", 3, True)
+        args["half_extents"] = ctx.vector(item["half_extents"], f"{key}.half_extents", 3)
     if kind == "mesh":
         args.update(_mesh_args(ctx, item, key))
     obstacle = Obstacle(**args)
-    bad = out_of_bounds(obstacle)
-    if bad is not None:
-        raise ctx.error(f"{key}.{bad[0]}", bad[1])
+    _check(ctx, obstacle_problem(obstacle), key)
     return obstacle
 
 
-def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
-    """The first value of ``obs`` beyond the scene's bounds, as (key, reason), or None.
-
-    Positions and waypoints must lie within :data:`MAX_COORDINATE` m of the origin, speeds
-    within :data:`MAX_SPEED` m/s and :data:`MAX_ANGULAR_SPEED` rad/s, sizes within
-    [:data:`MIN_SIZE`, :data:`MAX_SIZE`] m: an arm is not planned among obstacles light years
-    away or smaller than a micron, and coal's bounding volumes break down there. Used by the
-    scene loader and by :func:`apf3d.planning.apf.plan` for scenes built in Python.
-    """
-    def vectors(name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
-        value = getattr(obs, name)
-        if value is None:
-            return []
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            return f"must be numbers, got {value!r}"
-        if name == "waypoints":
-            if arr.ndim != 2 or arr.shape[1:] != (4,) or not np.all(np.isfinite(arr)):
-                return f"must be finite [t, x, y, z] rows, got shape {arr.shape}"
-            return [(f"{name}[{i}]", row[1:]) for i, row in enumerate(arr)]
-        if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-            return f"must be {n} finite numbers, got {value!r}"
-        return [(name, arr)]
-
-    limits = (("waypoints", MAX_COORDINATE, "coordinate", "m"),
-              ("position", MAX_COORDINATE, "coordinate", "m"),
-              ("velocity", MAX_SPEED, "speed", "m/s"),
-              ("angular_velocity", MAX_ANGULAR_SPEED, "angular speed", "rad/s"))
-    for name, limit, what, unit in limits:
-        items = vectors(name, 3)
-        if isinstance(items, str):
-            return name, items
-        for key, arr in items:
-            value = float(np.max(np.abs(arr)))
-            if what != "coordinate" and value > 0:  # a norm that does not overflow
-                value *= float(np.linalg.norm(arr / value))
-            if value > limit:
-                return key, f"{what} {value:.6g} {unit} is beyond the scene's bounds " \
-                    f"({limit:.0e} {unit})"
-    for name in (k for k in _SIZE_KEYS.get(obs.type, ()) if k != "file"):
-        size = np.asarray(getattr(obs, name), dtype=float)
-        for i, value in enumerate(size.ravel().tolist()):
-            if not MIN_SIZE <= value <= MAX_SIZE:
-                key = f"{name}[{i}]" if size.ndim else name
-                return key, f"must lie within [{MIN_SIZE:.0e}, {MAX_SIZE:.0e}] m, got {value!r}"
-    return None
+def _check_size_keys(ctx: _Ctx, item: Mapping[str, Any], key: str, kind: str) -> None:
+    """The size keys of ``kind`` are given, and no other."""
+    for size_key in SIZE_KEYS[kind]:
+        if size_key not in item:
+            raise ctx.error(f"{key}.{size_key}", f"missing (required for a {kind})")
+    extra = {"radius", "half_extents", "length", "file", "scale"} - set(SIZE_KEYS[kind])
+    if kind == "mesh":
+        extra.discard("scale")
+    for k in extra & set(item):
+        raise ctx.error(f"{key}.{k}", f"not a key of a {kind}")
 
 
 def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
@@ -601,18 +456,14 @@ def _motion_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]
 def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
     """The mesh file and scale, checked so that neither assimp nor qhull sees a file they hang
     or crash on (see :mod:`apf3d.geometry.meshes`): header counts that fit in the file, a sane
-    scale,
-    finite vertices within reach that span a surface (flat meshes are fine: their hull is
-    thickened)."""
+    scale, finite vertices within reach that span a surface (flat meshes are fine: their hull
+    is thickened)."""
     path = _resolve(ctx, item["file"], f"{key}.file")
-    scale = ctx.vector(item.get("scale", [1.0, 1.0, 1.0]), f"{key}.scale", 3, positive=True)
-    for i, s in enumerate(scale):
-        if not MIN_SCALE <= s <= MAX_SCALE:
-            raise ctx.error(f"{key}.scale[{i}]", f"must be within [{MIN_SCALE:.0e}, "
-                            f"{MAX_SCALE:.0e}], got {s:.6g}")
+    scale = ctx.vector(item.get("scale", [1.0, 1.0, 1.0]), f"{key}.scale", 3)
+    _check(ctx, scale_problem(scale), key)
     try:
         meshes.check_mesh_file(path)
-        mesh = _load_mesh(str(path), tuple(float(s) for s in scale))
+        mesh = shapes.load_mesh(path, scale)
     except InvalidParameter as exc:
         raise ctx.error(f"{key}.file", f"cannot read mesh {path}: {exc}") from exc
     except OSError as exc:
@@ -634,11 +485,6 @@ def _mesh_args(ctx: _Ctx, item: Mapping[str, Any], key: str) -> dict[str, Any]:
     return {"file": path, "scale": scale}
 
 
-@functools.lru_cache(maxsize=64)
-def _load_mesh(path: str, scale: tuple[float, float, float]) -> coal.BVHModelBase:
-    return coal.MeshLoader().load(path, np.array(scale))
-
-
 def _problem(ctx: _Ctx, robot: Robot, item: Any, key: str, set_name: str) -> Scene:
     if not isinstance(item, Mapping):
         raise ctx.error(key, "must be an object")
@@ -648,8 +494,10 @@ def _problem(ctx: _Ctx, robot: Robot, item: Any, key: str, set_name: str) -> Sce
     goal = Goal(q=_configuration(ctx, robot, item.get("goal"), f"{key}.goal"))
     obstacles = _obstacles(ctx, item.get("obstacles", []), f"{key}.obstacles")
     planner = _planner_table(ctx, item.get("planner", {}), f"{key}.planner")
-    return Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
-                 planner=planner, source=ctx.path, set_name=set_name)
+    scene = Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
+                  planner=planner, source=ctx.path, set_name=set_name)
+    check_endpoints(scene, f"{key}.start", f"{key}.goal")
+    return scene
 
 
 def _planner_table(ctx: _Ctx, value: Any, key: str) -> dict[str, Any]:

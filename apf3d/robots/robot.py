@@ -33,7 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import FrameNotFound, InvalidParameter, RobotNotFound
-from apf3d.geometry import meshes
+from apf3d.geometry import shapes
 
 EXAMPLE_ROBOTS = ("panda", "ur5", "planar3")
 
@@ -42,6 +42,8 @@ EXAMPLE_ROBOTS = ("panda", "ur5", "planar3")
 PLANAR3_LINK_LENGTHS = (1.0, 1.0, 0.5)
 #: Radius (m) of the planar arm's capsule links.
 PLANAR3_LINK_RADIUS = 0.03
+#: Joint values may leave the limits by this much (rad or m) (rounding of the files' numbers).
+LIMIT_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -204,7 +206,7 @@ class Robot:
             model=model,
             collision_model=col,
             visual_model=vis,
-            distance_shapes=tuple(_convex_shape(g) for g in col.geometryObjects),
+            distance_shapes=tuple(shapes.convex(g.geometry) for g in col.geometryObjects),
             self_pairs=_self_pairs(model, col, link_names, disabled, use_adjacency=not srdf),
             end_effector=ee,
             q0=q0_arr,
@@ -268,14 +270,25 @@ class Robot:
             )
         if not np.all(np.isfinite(arr)):
             raise InvalidParameter(f"{what} has non-finite values: {arr.tolist()}")
-        bad = np.flatnonzero((arr < self.lower - 1e-9) | (arr > self.upper + 1e-9))
-        if bad.size:
-            j = int(bad[0])
-            raise InvalidParameter(
-                f"{what}: joint {self.joint_names[j]} = {arr[j]:.6g} is outside its limits "
-                f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}]"
-            )
+        outside = self.first_outside_limits(arr)
+        if outside is not None:
+            (j,) = outside
+            raise InvalidParameter(f"{what}: {self.outside_limits_message(j, arr[j])}")
         return arr
+
+    def first_outside_limits(self, q: np.ndarray) -> tuple[int, ...] | None:
+        """Index of the first value outside the joint limits (by more than
+        :data:`LIMIT_TOLERANCE`), or None: ``(j,)`` for a configuration (nq,), ``(row, j)`` for a
+        path (N, nq) (rows first). ``q`` holds finite numbers of the right shape."""
+        arr = np.asarray(q, dtype=float)
+        outside = (arr < self.lower - LIMIT_TOLERANCE) | (arr > self.upper + LIMIT_TOLERANCE)
+        hits = np.argwhere(outside)
+        return tuple(int(k) for k in hits[0]) if len(hits) else None
+
+    def outside_limits_message(self, j: int, value: float) -> str:
+        """``"joint NAME = VALUE is outside its limits [LOWER, UPPER]"`` for joint ``j``."""
+        return (f"joint {self.joint_names[j]} = {value:.6g} is outside its limits "
+                f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}]")
 
 
 # ---------------------------------------------------------------------- example-robot-data
@@ -405,14 +418,6 @@ def _link_name(model: pin.Model, geom: pin.GeometryObject) -> str:
     return str(model.frames[geom.parentFrame].name)
 
 
-def _convex_shape(geom: pin.GeometryObject) -> coal.CollisionGeometry:
-    """A convex shape for distance queries: the hull of a mesh, or the primitive itself."""
-    shape = geom.geometry
-    if isinstance(shape, coal.BVHModelBase):
-        return meshes.convex_hull(shape)  # thickened when flat (qhull crashes on those)
-    return shape
-
-
 def _self_pairs(
     model: pin.Model,
     col: pin.GeometryModel,
@@ -476,7 +481,7 @@ def _build_planar3() -> Robot:
         inertia = pin.Inertia.FromCylinder(1.0, 0.03, length)
         model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         fid = model.addFrame(pin.Frame(f"link{k + 1}", jid, pin.SE3.Identity(), pin.FrameType.BODY))
-        capsule = coal.Capsule(PLANAR3_LINK_RADIUS, length)
+        capsule = shapes.make_shape("capsule", radius=PLANAR3_LINK_RADIUS, length=length)
         col.addGeometryObject(pin.GeometryObject(f"link{k + 1}_0", jid, fid, body, capsule))
         parent = jid
         placement = pin.SE3(np.eye(3), np.array([length, 0.0, 0.0]))

@@ -17,8 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.planning.apf import PlannerOptions, PotentialField
-from apf3d.problems.scene import Goal, Obstacle
+from apf3d.problems.scene import Goal
 from apf3d.robots.robot import Robot
 
 

@@ -169,7 +169,8 @@ def random_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
     for _ in range(_SCENE_ATTEMPTS):
         obstacles = _random_obstacles(rng, ws)
         draft = scene_from_dict({"name": "draft", "robot": robot_name, "start": home,
-                                 "goal": {"q": home}, "obstacles": obstacles})
+                                 "goal": {"q": home}, "obstacles": obstacles},
+                                check_collisions=False)
         checker = CollisionChecker(robot, draft.obstacles)
         start = _free_configuration(rng, robot, checker)
         goal_q = _free_configuration(rng, robot, checker) if start is not None else None
@@ -219,10 +220,10 @@ def recheck(scene: Any, result: Any, options: Any) -> str | None:
         return "path has non-finite values"
     if not np.array_equal(path[0], scene.start):
         return "the first row is not the start"
-    out = np.argwhere((path < robot.lower - 1e-9) | (path > robot.upper + 1e-9))
-    if out.size:
-        row, j = (int(v) for v in out[0])
-        return f"row {row}: joint {robot.joint_names[j]} = {path[row, j]:.6g} is outside its limits"
+    out = robot.first_outside_limits(path)
+    if out is not None:
+        row, j = out
+        return f"row {row}: {robot.outside_limits_message(j, path[row, j])}"
     if scene.goal.q is not None:
         err = float(np.max(np.abs(path[-1] - scene.goal.q)))
         if err > options.joint_tolerance + 1e-12:

@@ -49,9 +49,10 @@ import numpy as np
 
 from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
 from apf3d.exceptions import Apf3dError, InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import check_path, drop_duplicate_rows
 from apf3d.planning.shortcut import SUBDIVIDE_STEP, segment_is_free, shortcut, subdivide
-from apf3d.problems.scene import Obstacle, Scene
+from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult, path_length
 from apf3d.robots.robot import Robot
 from apf3d.trajectory.timing import (
