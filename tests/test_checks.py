@@ -293,3 +293,23 @@ def test_lower_layers_do_not_import_the_problems(package: str) -> None:
         bad = {m for m in _apf3d_imports(path)
                if m.split(".")[1] in ("problems", "planning", "trajectory", "viz", "tools")}
         assert not bad, (path.name, bad)
+
+
+def test_old_paths_serve_the_moved_names() -> None:
+    """apf3d 0.1's flat modules (apf3d._compat) still find what moved here."""
+    import importlib
+    import warnings
+
+    from apf3d.geometry import obstacle
+    from apf3d.problems import checks
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        old_scene = importlib.import_module("apf3d.scene")
+        old_validate = importlib.import_module("apf3d.validate")
+        assert old_scene.Obstacle is Obstacle and old_scene.load_scene is load_scene
+        assert old_scene.out_of_bounds is obstacle.out_of_bounds
+        assert old_scene.FAR_AWAY == obstacle.FAR_AWAY
+        assert old_scene.unit_quaternion is checks.unit_quaternion
+        assert old_validate.check_endpoints is check_endpoints
+        assert old_validate.validate_path is validate_path

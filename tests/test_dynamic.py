@@ -45,7 +45,8 @@ def test_obstacle_motion_models():
             {"name": "a", "type": "sphere", "radius": 0.1, "position": [2, 2, 0],
              "velocity": [1, 0, 0], "angular_velocity": [0, 0, 1]},
             {"name": "b", "type": "sphere", "radius": 0.1,
-             "waypoints": [[0, 2, 0, 0], [2, 2, 2, 0], [3, 0, 2, 0]]}]})
+             "waypoints": [[0, 2, 0, 0], [2, 2, 2, 0], [3, 0, 2, 0]]}]},
+        check_collisions=False)  # b starts on the arm: only the obstacles' motions are tested
     a, b = scene.obstacles
     np.testing.assert_allclose(a.placement_at(0.5).translation, [2.5, 2, 0])
     np.testing.assert_allclose(b.placement_at(1.0).translation, [2, 1, 0])

@@ -46,7 +46,14 @@ from hypothesis import strategies as st
 import apf3d
 from apf3d import PlannerOptions, plan, validate_path
 from apf3d.cli import main
-from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError, StartInCollision
+from apf3d.exceptions import (
+    Apf3dError,
+    EndpointInCollision,
+    GoalInCollision,
+    InvalidParameter,
+    SceneError,
+    StartInCollision,
+)
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.problems.scene import Goal, Scene, load_scene, scene_from_dict
 from apf3d.tools.stress import to_toml
@@ -348,7 +355,7 @@ def check_result(scene: Scene, result: apf3d.PlanResult) -> None:
 def plan_or_apf3d_error(scene: Scene, options: dict[str, Any] | None = None) -> None:
     try:
         result = plan(scene, options if options is not None else {"max_iterations": 15})
-    except StartInCollision as exc:
+    except EndpointInCollision as exc:
         assert exc.key in ("start", "goal.q"), exc
         assert re.search(r"configuration is in collision: link \S+ collides with "
                          r"(obstacle|link) \S", str(exc)), exc
@@ -509,8 +516,8 @@ ANGLE = st.one_of(st.floats(-4.0, 4.0), st.sampled_from([math.pi, -math.pi, 3.14
 def test_start_and_goal_outside_limits_or_in_collision(scene_dir: Path, start: list, goal: list
                                                        ) -> None:
     """Out of limits: SceneError at load naming start[i]/goal.q[i]; in collision:
-    StartInCollision naming the file, the key, the link and the obstacle, exactly when the
-    exact collision checker says the configuration collides."""
+    StartInCollision or GoalInCollision at load naming the file, the key, the link and the
+    obstacle, exactly when the exact collision checker says the configuration collides."""
     from apf3d.collision.validate import CollisionChecker
 
     data = planar_scene()
@@ -537,18 +544,20 @@ def test_start_and_goal_outside_limits_or_in_collision(scene_dir: Path, start: l
             key, i = bad[0]
             assert info.value.key == f"{key}[{i}]", info.value
             return
-        scene = load_scene(path)
-        checker = CollisionChecker(scene.robot, scene.obstacles)
-        hits = [k for k, q in (("start", scene.start), ("goal.q", scene.goal.q))
+        draft = scene_from_dict(data, file=path, check_collisions=False)
+        checker = CollisionChecker(draft.robot, draft.obstacles)
+        hits = [(k, error) for k, q, error in (("start", draft.start, StartInCollision),
+                                               ("goal.q", draft.goal.q, GoalInCollision))
                 if checker.first_collision(q) is not None]
         if hits:
-            with pytest.raises(StartInCollision) as info:
-                plan(scene, {"max_iterations": 5})
-            assert info.value.file == str(path) and info.value.key == hits[0]
+            with pytest.raises(EndpointInCollision) as info:
+                load_scene(path)  # checked at load
+            assert info.value.file == str(path) and info.value.key == hits[0][0]
+            assert type(info.value) is hits[0][1], info.value
             assert re.search(r"link link\d collides with (obstacle \w+|link link\d)$",
                              str(info.value)), info.value
         else:
-            check_result(scene, plan(scene, {"max_iterations": 5}))
+            check_result(draft, plan(load_scene(path), {"max_iterations": 5}))
 
 
 def test_empty_obstacle_list(scene_dir: Path) -> None:
@@ -1147,7 +1156,8 @@ def test_flat_mesh_hull_is_thickened(tmp_path: Path) -> None:
     from apf3d.geometry import meshes
 
     path = _mesh_scene(tmp_path, "wall.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"
-                       "f 1 2 3\nf 2 4 3\n", scale=[2.0, 2.0, 2.0])
+                       "f 1 2 3\nf 2 4 3\n", scale=[2.0, 2.0, 2.0],
+                       position=[0.0, -2.2, 0.5])  # above the arm's plane: the start is free
     hull = load_scene(path).obstacles[4].convex_geometry()
     points = np.asarray(hull.points(), dtype=float)
     # the largest principal extent of the 2 m square is between its side and its diagonal

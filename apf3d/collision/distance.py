@@ -46,6 +46,7 @@ from numba import njit
 from apf3d.geometry import gjk
 from apf3d.geometry.kinematics import Kinematics, forward_chain
 from apf3d.geometry.obstacle import Obstacle
+from apf3d.geometry.shapes import make_shape
 from apf3d.options import CONTROL_POINT_MODES
 from apf3d.robots.robot import Robot
 
@@ -59,8 +60,9 @@ def _settle_coal() -> None:
     path (~1e-13 rad apart) for the next one than a fresh process did. Making the switch here,
     before apf3d computes anything, gives every process the same state.
     """
-    shapes = [coal.Sphere(0.05), coal.Box(0.1, 0.1, 0.1), coal.Capsule(0.05, 0.1),
-              coal.Cylinder(0.05, 0.1)]
+    shapes = [make_shape("sphere", radius=0.05), make_shape("box", half_extents=[0.05] * 3),
+              make_shape("capsule", radius=0.05, length=0.1),
+              make_shape("cylinder", radius=0.05, length=0.1)]
     near = coal.Transform3s(np.eye(3), np.array([0.3, 0.01, 0.02]))
     for a in shapes:
         for b in shapes:
@@ -220,8 +222,8 @@ class DistanceGeometry:
 def _robot_part(robot: Robot, mode: str) -> tuple:
     """(shapes, names, parent joints, broad-phase rows, GJK table) of the robot shapes."""
     if mode == "paper":
-        items = [(coal.Sphere(0.0), cp.joint, pin.SE3(np.eye(3), cp.offset), cp.name)
-                 for cp in robot.control_points]
+        items = [(make_shape("sphere", radius=0.0), cp.joint, pin.SE3(np.eye(3), cp.offset),
+                  cp.name) for cp in robot.control_points]
     else:
         items = [(shape, obj.parentJoint, obj.placement, link)
                  for obj, shape, link in zip(robot.collision_model.geometryObjects,

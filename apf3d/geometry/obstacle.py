@@ -135,28 +135,12 @@ def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
     away or smaller than a micron, and coal's bounding volumes break down there. Part of
     :func:`apf3d.problems.checks.obstacle_problem`, the check of the loader and of ``plan()``.
     """
-    def vectors(name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
-        value = getattr(obs, name)
-        if value is None:
-            return []
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            return f"must be numbers, got {value!r}"
-        if name == "waypoints":
-            if arr.ndim != 2 or arr.shape[1:] != (4,) or not np.all(np.isfinite(arr)):
-                return f"must be finite [t, x, y, z] rows, got shape {arr.shape}"
-            return [(f"{name}[{i}]", row[1:]) for i, row in enumerate(arr)]
-        if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-            return f"must be {n} finite numbers, got {value!r}"
-        return [(name, arr)]
-
     limits = (("waypoints", MAX_COORDINATE, "coordinate", "m"),
               ("position", MAX_COORDINATE, "coordinate", "m"),
               ("velocity", MAX_SPEED, "speed", "m/s"),
               ("angular_velocity", MAX_ANGULAR_SPEED, "angular speed", "rad/s"))
     for name, limit, what, unit in limits:
-        items = vectors(name, 3)
+        items = _vectors(obs, name, 3)
         if isinstance(items, str):
             return name, items
         for key, arr in items:
@@ -173,3 +157,21 @@ def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:
                 key = f"{name}[{i}]" if size.ndim else name
                 return key, f"must lie within [{MIN_SIZE:.0e}, {MAX_SIZE:.0e}] m, got {value!r}"
     return None
+
+
+def _vectors(obs: Obstacle, name: str, n: int) -> list[tuple[str, np.ndarray]] | str:
+    """The (key, n-vector) items of attribute ``name`` (one per waypoint), or why it has none."""
+    value = getattr(obs, name)
+    if value is None:
+        return []
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return f"must be numbers, got {value!r}"
+    if name == "waypoints":
+        if arr.ndim != 2 or arr.shape[1:] != (4,) or not np.all(np.isfinite(arr)):
+            return f"must be finite [t, x, y, z] rows, got shape {arr.shape}"
+        return [(f"{name}[{i}]", row[1:]) for i, row in enumerate(arr)]
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        return f"must be {n} finite numbers, got {value!r}"
+    return [(name, arr)]
