@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from apf3d.exceptions import InvalidParameter, SceneError
+from apf3d.problems.checks import unit_quaternion
 
 #: The largest number of points a file may declare (50 million: 1.2 GB as float64 (N, 3)).
 MAX_POINTS = 50_000_000
@@ -573,10 +574,10 @@ def quaternion_matrix(quaternion_xyzw: object) -> np.ndarray:
     if q.shape != (4,) or not np.isfinite(q).all():
         raise InvalidParameter(f"a quaternion is 4 finite numbers (x, y, z, w), got "
                                f"{quaternion_xyzw!r}")
-    norm = float(np.linalg.norm(q))
-    if norm < 1e-9:
+    unit = unit_quaternion(q)  # the scene checks' test and normalisation
+    if unit is None:
         raise InvalidParameter(f"a quaternion must not be zero, got {quaternion_xyzw!r}")
-    x, y, z, w = q / norm
+    x, y, z, w = unit
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
