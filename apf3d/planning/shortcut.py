@@ -18,6 +18,7 @@ import numpy as np
 
 from apf3d.collision.validate import RESOLUTION, CollisionChecker
 from apf3d.exceptions import InvalidParameter
+from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import (
     check_path,
     drop_duplicate_rows,
@@ -25,7 +26,7 @@ from apf3d.geometry.paths import (
     segment_point,
     segment_steps,
 )
-from apf3d.problems.scene import Obstacle, Scene
+from apf3d.problems.scene import Scene
 from apf3d.robots.robot import Robot
 
 #: Before shortcutting, an RRTConnect path is subdivided so that no segment is longer than this
