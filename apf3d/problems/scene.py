@@ -346,8 +346,8 @@ def _check_joint_names(ctx: _Ctx, data: Mapping[str, Any], robot: Robot) -> None
 
 def _check(ctx: _Ctx, problem: Problem | None, prefix: str = "") -> None:
     """Raise a problem found by :mod:`apf3d.problems.checks` as this file's SceneError."""
-    if problem is not None:
-        raise ctx.error(_join(prefix, problem[0]), problem[1])
+    if problem is not None:  # problem[0] is a key path already (start[3], scale[1])
+        raise ctx.error(f"{prefix}.{problem[0]}" if prefix else problem[0], problem[1])
 
 
 def _configuration(ctx: _Ctx, robot: Robot, value: Any, key: str) -> np.ndarray:
