@@ -27,7 +27,8 @@ from apf3d.planning.apf import plan
 from apf3d.planning.hybrid import plan_hybrid
 from apf3d.planning.reactive import ReactiveController
 from apf3d.planning.rrtconnect import plan_rrtconnect
-from apf3d.problems.scene import Goal, Scene, load_any, load_problem_set, load_scene
+from apf3d.problems.loading import load_any, load_problem_set, load_scene
+from apf3d.problems.scene import Goal, Scene
 from apf3d.result import Collision, EscapeEvent, PlanResult, PlanStatus, Validation
 from apf3d.robots.robot import ControlPoint, Robot
 from apf3d.trajectory.smoothing import TrajectoryError, make_trajectory

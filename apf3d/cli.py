@@ -295,7 +295,7 @@ def _kernels_cached() -> bool:
 
 def _plan(args: argparse.Namespace) -> int:
     from apf3d.planning.apf import plan
-    from apf3d.problems.scene import load_scene
+    from apf3d.problems.loading import load_scene
 
     rate = 100.0 if args.rate is None else args.rate
     scene = load_scene(args.scene)
@@ -424,7 +424,7 @@ def _import_mbm(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from apf3d.problems.scene import load_scene
+    from apf3d.problems.loading import load_scene
     from apf3d.viz.replay import show_scene
 
     scene = load_scene(args.scene)  # checks the start and goal collisions too
@@ -435,7 +435,7 @@ def _show(args: argparse.Namespace) -> int:
 
 def _figure(args: argparse.Namespace) -> int:
     from apf3d.planning.apf import plan
-    from apf3d.problems.scene import load_scene
+    from apf3d.problems.loading import load_scene
     from apf3d.viz import plots
     from apf3d.viz.plots import plot_planar_run
 

@@ -28,15 +28,14 @@ from apf3d.geometry import shapes
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.planning.apf import plan
 from apf3d.problems.checks import check_endpoints, checked_scene, obstacle_problem
-from apf3d.problems.scene import (
-    Goal,
-    Scene,
+from apf3d.problems.loading import (
     load_any,
     load_problem_entry,
     load_problem_set,
     load_scene,
     scene_from_dict,
 )
+from apf3d.problems.scene import Goal, Scene
 
 READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # hand at about (0.31, 0, 0.49)
 PANDA_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]

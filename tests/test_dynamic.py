@@ -9,7 +9,7 @@ import pytest
 from conftest import SCENES
 
 from apf3d import InvalidParameter, PlanStatus, load_scene, plan, validate_path
-from apf3d.problems.scene import scene_from_dict
+from apf3d.problems.loading import scene_from_dict
 
 DYNAMIC = ["panda_thrown_ball", "ur5_swinging_bar"]
 

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 import apf3d
 from apf3d.cli import main
-from apf3d.problems.scene import load_scene
+from apf3d.problems.loading import load_scene
 from apf3d.result import write_json_atomic
 from apf3d.tools import stress
 
@@ -202,7 +202,7 @@ def test_stress_one_and_two_workers_agree() -> None:
     assert [[c[k] for k in keys] for c in one["cases"]] == [[c[k] for k in keys]
                                                             for c in two["cases"]]
     scene = stress.random_scene("planar3", 2, 5)
-    api = apf3d.plan(apf3d.problems.scene.scene_from_dict(scene), {"max_iterations": 100})
+    api = apf3d.plan(apf3d.problems.loading.scene_from_dict(scene), {"max_iterations": 100})
     assert one["cases"][5]["path_sha256"] == stress.path_digest(api.path)
 
 

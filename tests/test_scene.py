@@ -23,7 +23,7 @@ import pytest
 
 from apf3d.exceptions import Apf3dError, SceneError
 from apf3d.geometry.obstacle import OBSTACLE_TYPES
-from apf3d.problems.scene import (
+from apf3d.problems.loading import (
     load_any,
     load_problem_entry,
     load_problem_set,

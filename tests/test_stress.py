@@ -19,7 +19,7 @@ import apf3d
 from apf3d.cli import main
 from apf3d.collision.validate import CollisionChecker
 from apf3d.planning.apf import PlannerOptions
-from apf3d.problems.scene import load_scene, scene_from_dict
+from apf3d.problems.loading import load_scene, scene_from_dict
 from apf3d.tools import stress
 
 FAST = {"max_iterations": 150}  # as many solved as with 300 here, in half the time

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -26,10 +26,8 @@ from apf3d.geometry.obstacle import (
     Obstacle,
     out_of_bounds,
 )
+from apf3d.problems.scene import Goal, Scene
 from apf3d.robots.robot import Robot
-
-if TYPE_CHECKING:  # the values of problems.scene, which imports this module
-    from apf3d.problems.scene import Goal, Scene
 
 #: A problem found by a check: (key, reason).
 Problem = tuple[str, str]

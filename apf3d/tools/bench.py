@@ -18,7 +18,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from apf3d.exceptions import Apf3dError
-from apf3d.problems.scene import load_any
+from apf3d.problems.loading import load_any
 
 PLANNERS = ("apf", "hybrid", "rrtconnect")
 
@@ -63,7 +63,7 @@ def _count_problems(path: Path) -> int:
 def run_task(task: Task) -> dict[str, Any]:
     """Run one problem; invalid input is reported as status ``INVALID``, never raised."""
     from apf3d.collision.validate import validate_path
-    from apf3d.problems.scene import load_problem_entry
+    from apf3d.problems.loading import load_problem_entry
 
     try:
         scene = load_problem_entry(task.file, task.index)

@@ -7,7 +7,7 @@ a random collision-free start inside the joint limits, and a random collision-fr
 configuration, so that it is reachable). Problem ``k`` of seed ``S`` comes from
 ``np.random.default_rng([S, k])``: it does not depend on how many problems are drawn, so a
 failure is reproduced from ``(S, k)`` alone (``apf3d stress --seed S --scenes k+1``), and every
-case carries its scene as a dict of TOML keys (:func:`apf3d.problems.scene.scene_from_dict` reads
+case carries its scene as a dict of TOML keys (:func:`apf3d.problems.loading.scene_from_dict` reads
 it back).
 
 :func:`run_stress` plans every problem with :func:`apf3d.plan` and re-checks every reported
@@ -96,7 +96,7 @@ class StressCase:
 # ---------------------------------------------------------------------- generation
 @functools.lru_cache(maxsize=8)
 def _robot(name: str) -> Any:
-    from apf3d.problems.scene import scene_from_dict
+    from apf3d.problems.loading import scene_from_dict
 
     if name not in ROBOTS:
         raise InvalidParameter(f"unknown robot {name!r}; valid: {', '.join(ROBOTS)}")
@@ -160,7 +160,7 @@ def random_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
         InvalidParameter: unknown robot, or no collision-free start and goal were found.
     """
     from apf3d.collision.validate import CollisionChecker
-    from apf3d.problems.scene import scene_from_dict
+    from apf3d.problems.loading import scene_from_dict
 
     robot = _robot(robot_name)
     ws = WORKSPACES[robot_name]
@@ -288,7 +288,7 @@ def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = 
     other exception is a library bug, reported as ``CRASH`` with its type and message.
     """
     from apf3d.planning.apf import PlannerOptions, plan
-    from apf3d.problems.scene import scene_from_dict
+    from apf3d.problems.loading import scene_from_dict
 
     base = {"name": scene_data.get("name", "?"), "success": False, "false_success": False,
             "reason": None, "iterations": 0, "planning_time_s": None, "rows": 0,

@@ -53,7 +53,7 @@ def compare_on_problems(
     """
     from apf3d.planning.apf import plan
     from apf3d.planning.rrtconnect import SHORTCUT_ITERATIONS, plan_rrtconnect
-    from apf3d.problems.scene import load_problem_entry
+    from apf3d.problems.loading import load_problem_entry
 
     rows: list[dict[str, Any]] = []
     for f in files:
