@@ -55,7 +55,8 @@ from apf3d.exceptions import (
     StartInCollision,
 )
 from apf3d.geometry.obstacle import Obstacle
-from apf3d.problems.scene import Goal, Scene, load_scene, scene_from_dict
+from apf3d.problems.loading import load_scene, scene_from_dict
+from apf3d.problems.scene import Goal, Scene
 from apf3d.tools.stress import to_toml
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -12,7 +12,8 @@ import pytest
 from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
-from apf3d.problems.scene import Scene, scene_from_dict
+from apf3d.problems.loading import scene_from_dict
+from apf3d.problems.scene import Scene
 from apf3d.result import Collision, Validation
 
 READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # hand at about (0.31, 0, 0.49)
