@@ -68,6 +68,19 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 # ------------------------------------------------------------------------------ point files
+
+def _existing_file(path: PathLike, formats: Sequence[str], what: str) -> tuple[Path, str]:
+    """``path`` and its lower-case extension, once the format is known and the file exists."""
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in formats:
+        raise SceneError(str(p), None, f"unknown {what} format {ext or '(no extension)'!r};"
+                         f" supported: {', '.join(formats)}")
+    if not p.is_file():
+        raise SceneError(str(p), None, "no such file")
+    return p, ext
+
+
 def read_points(path: PathLike, drop_nonfinite: bool = False) -> np.ndarray:
     """The points of a PLY, PCD or NPY file as an (N, 3) float64 array (m).
 
@@ -81,13 +94,7 @@ def read_points(path: PathLike, drop_nonfinite: bool = False) -> np.ndarray:
             more (or, for binary data, fewer) bytes than the file has, more than
             :data:`MAX_POINTS` points, no points, or non-finite points.
     """
-    p = Path(path)
-    ext = p.suffix.lower()
-    if ext not in POINT_FORMATS:
-        raise SceneError(str(p), None, f"unknown point-cloud format {ext or '(no extension)'!r};"
-                         f" supported: {', '.join(POINT_FORMATS)}")
-    if not p.is_file():
-        raise SceneError(str(p), None, "no such file")
+    p, ext = _existing_file(path, POINT_FORMATS, "point-cloud")
     if ext == ".ply":
         pts = _read_ply(p)
     elif ext == ".pcd":
@@ -392,13 +399,7 @@ def read_depth(path: PathLike) -> np.ndarray:
     five PNG filter types; chunk CRCs checked). ``.npy``: a 2-D float array of metres (or
     uint16 millimetres).
     """
-    p = Path(path)
-    ext = p.suffix.lower()
-    if ext not in DEPTH_FORMATS:
-        raise SceneError(str(p), None, f"unknown depth-image format {ext or '(no extension)'!r};"
-                         f" supported: {', '.join(DEPTH_FORMATS)}")
-    if not p.is_file():
-        raise SceneError(str(p), None, "no such file")
+    p, ext = _existing_file(path, DEPTH_FORMATS, "depth-image")
     if ext == ".png":
         return decode_png16(p.read_bytes(), str(p)).astype(np.float64) / 1000.0
     arr = _load_npy(p)
