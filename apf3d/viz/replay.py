@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike
 
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
 from apf3d.geometry.paths import check_path
+from apf3d.geometry.pointcloud import voxel_downsample
 from apf3d.result import write_text_atomic
 
 with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.ioloop
@@ -61,6 +62,14 @@ MAX_FRAMES = 300
 CAMERA_FOV_DEG = 75.0  # meshcat's default PerspectiveCamera
 DEFAULT_CAMERA_DIRECTION = (1.0, -0.75, 0.6)  # world frame, from the target towards the eye
 ROOT = "apf3d"
+#: Most points of one cloud drawn in a replay (a 100k-point scan is voxel-downsampled to this).
+MAX_CLOUD_POINTS = 20_000
+#: First voxel size (m) tried when a cloud is downsampled for display.
+CLOUD_VOXEL = 0.01
+#: Drawn size (m) of a cloud point.
+CLOUD_POINT_SIZE = 0.008
+_CLOUD_LOW = (0.25, 0.45, 0.85)
+_CLOUD_HIGH = (0.9, 0.8, 0.55)
 _VIEWER_JS = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"
 _NAME_RE = re.compile(r"[^A-Za-z0-9_-]")
 _EXT_FLOAT32 = 0x17  # msgpack ext code the meshcat viewer decodes into a Float32Array
@@ -417,6 +426,37 @@ def _load_obstacles(vis: meshcat.Visualizer, obstacles: Sequence[Obstacle]) -> l
     return paths
 
 
+def display_points(points: np.ndarray, max_points: int = MAX_CLOUD_POINTS) -> np.ndarray:
+    """At most ``max_points`` of a cloud for display: a voxel grid coarse enough (1 cm, doubled
+    until the cloud fits), one point per occupied voxel (:func:`voxel_downsample`)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    size = CLOUD_VOXEL
+    while len(pts) > max_points:
+        pts = voxel_downsample(np.asarray(points, dtype=float), size)
+        size *= 2.0
+    return pts
+
+
+def _height_colors(points: np.ndarray) -> np.ndarray:
+    """Per-point RGB (3, N) from blue (lowest) to sand (highest): the shape reads in depth."""
+    z = points[:, 2]
+    s = (z - z.min()) / max(float(np.ptp(z)), 1e-9)
+    low, high = np.array(_CLOUD_LOW), np.array(_CLOUD_HIGH)
+    return (low[:, None] * (1.0 - s) + high[:, None] * s).astype(np.float32)
+
+
+def _load_clouds(vis: meshcat.Visualizer, clouds: Sequence[tuple[str, np.ndarray]]) -> None:
+    """Send point clouds (world frame) as meshcat points, coloured by height."""
+    names = _unique_names([name for name, _ in clouds])
+    for name, (_, points) in zip(names, clouds, strict=True):
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        if not len(pts):
+            continue
+        vis[f"{ROOT}/clouds/{name}"].set_object(
+            meshcat.geometry.PointCloud(pts.T.astype(np.float32), _height_colors(pts),
+                                        size=CLOUD_POINT_SIZE))
+
+
 def _load_markers(vis: meshcat.Visualizer, motion: _Motion, goal, trail: bool, radius: float):
     """Goal sphere, end-effector trail (a line through all EE positions) and EE marker."""
     if goal is not None:
@@ -552,6 +592,7 @@ class SceneOptions:
     grid: bool = True
     play: bool = True
     floor: bool = True
+    clouds: Sequence[tuple[str, np.ndarray]] = ()
 
 
 def build_scene(
@@ -566,6 +607,7 @@ def build_scene(
         vis["/Grid"].set_property("visible", False)
     robot = _load_robot(vis, geometry_model, motion.poses[0], motion.scales, opt.robot_color)
     obstacles = _load_obstacles(vis, opt.obstacles)
+    _load_clouds(vis, opt.clouds)
     _load_markers(vis, motion, opt.goal_position, opt.trail, opt.marker_radius)
     clips = _pose_clips(robot, motion.times, motion.poses)
     if motion.obstacle_poses is not None:
@@ -597,6 +639,7 @@ def _framing_points(
         if poses is None:
             poses = np.array([[pin.SE3ToXYZQUAT(pin.SE3(o[2])) for o in opt.obstacles]])
         pts.append(_world_corners(_local_corners([o[1] for o in opt.obstacles]), poses))
+    pts += [np.asarray(points, dtype=float) for _, points in opt.clouds]
     if opt.goal_position is not None:
         pts.append(np.asarray(opt.goal_position, dtype=float).reshape(1, 3))
     if motion.ee is not None:
@@ -804,6 +847,7 @@ def record_html_from_model(
     max_frames: int = MAX_FRAMES,
     camera_direction: ArrayLike = DEFAULT_CAMERA_DIRECTION,
     floor: bool = True,
+    clouds: Sequence[tuple[str, np.ndarray]] = (),
 ) -> Path:
     """Record a robot motion as one self-contained, offline HTML replay (no server started).
 
@@ -831,6 +875,8 @@ def record_html_from_model(
         floor: Draw a floor (a thin grey box) with its top at z = 0 of the robot base (lower
             if the framed scene reaches below), sized to the framed scene. The page's legend
             names the goal marker, the trail, the clearance colours and the floor drawn.
+        clouds: ``(name, (N, 3) world points)`` point clouds, drawn as points coloured by
+            height (downsample large ones first: :func:`display_points`).
 
     Returns:
         The path of the written file.
@@ -844,7 +890,7 @@ def record_html_from_model(
         obstacles=list(obstacles), goal_position=goal_position, trail=trail,
         control_points=control_points, obstacle_placements=obstacle_placements,
         robot_color=robot_color, clearance_range=clearance_range, background=background,
-        grid=grid, floor=floor,
+        grid=grid, floor=floor, clouds=clouds,
     )  # fmt: skip
     motion = prepare_motion(model, geometry_model, q_path, t, end_effector, opt, max_frames)
     window = _RecordingWindow()
@@ -864,8 +910,18 @@ def record_html_from_model(
 _OBSTACLE_RGBA = (0.55, 0.55, 0.6, 0.9)
 
 
+def _is_cloud(obstacle: Any) -> bool:
+    return getattr(obstacle, "type", None) == "pointcloud"
+
+
 def _scene_obstacles(scene: Any) -> list[Obstacle]:
-    return [(o.name, o.geometry(), o.placement, _OBSTACLE_RGBA) for o in scene.obstacles]
+    return [(o.name, o.geometry(), o.placement, _OBSTACLE_RGBA) for o in scene.obstacles
+            if not _is_cloud(o)]
+
+
+def _scene_clouds(scene: Any) -> list[tuple[str, np.ndarray]]:
+    """The scene's point clouds, downsampled for display (:func:`display_points`)."""
+    return [(o.name, display_points(o.points)) for o in scene.obstacles if _is_cloud(o)]
 
 
 def _goal_marker(scene: Any) -> np.ndarray:
@@ -901,7 +957,8 @@ def _obstacle_placements(scene: Any, times: np.ndarray) -> list[list[pin.SE3]] |
     """Per row, the placement of every obstacle at the row's time; None if none moves."""
     if not any(_is_moving(o) for o in scene.obstacles):
         return None
-    return [[o.placement_at(float(t)) if _is_moving(o) else o.placement for o in scene.obstacles]
+    shapes = [o for o in scene.obstacles if not _is_cloud(o)]
+    return [[o.placement_at(float(t)) if _is_moving(o) else o.placement for o in shapes]
             for t in times]
 
 
@@ -945,6 +1002,7 @@ def record_html(result: Any, scene: Any, out_path: str | os.PathLike[str], *,
     status = "success" if result.success else result.status.value
     return record_html_from_model(
         out_path, robot.model, geometry, result.path, obstacles=_scene_obstacles(scene),
+        clouds=_scene_clouds(scene),
         end_effector=robot.end_effector, goal_position=_goal_marker(scene), t=times,
         title=f"apf3d: {scene.name} ({robot.name}, {status})", control_points=segments,
         obstacle_placements=_obstacle_placements(scene, times),
@@ -963,7 +1021,8 @@ def show_scene(scene: Any, out_path: str | os.PathLike[str], *, visual: bool = F
     times = np.arange(len(rows), dtype=float)
     return record_html_from_model(
         out_path, robot.model, robot.visual_model if visual else robot.collision_model,
-        np.array(rows), obstacles=_scene_obstacles(scene), end_effector=robot.end_effector,
+        np.array(rows), obstacles=_scene_obstacles(scene), clouds=_scene_clouds(scene),
+        end_effector=robot.end_effector,
         goal_position=_goal_marker(scene), t=times, trail=False,
         title=f"apf3d scene: {scene.name} ({robot.name})",
         obstacle_placements=_obstacle_placements(scene, times),
