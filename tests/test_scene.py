@@ -173,7 +173,7 @@ def test_valid_toml_scene_with_every_obstacle_type(scene_dir: Path,
 
     table, ball, pole, bar, cube = scene.obstacles
     assert [o.type for o in scene.obstacles] == ["box", "sphere", "cylinder", "capsule", "mesh"]
-    assert set(OBSTACLE_TYPES) == {o.type for o in scene.obstacles}
+    assert set(OBSTACLE_TYPES) - {"pointcloud"} == {o.type for o in scene.obstacles}
     np.testing.assert_allclose(table.quaternion_xyzw, [0, 0, math.sqrt(0.5), math.sqrt(0.5)])
     np.testing.assert_array_equal(table.half_extents, [0.3, 0.6, 0.1])
     np.testing.assert_array_equal(ball.position, [0.45, 0.25, 0.32])

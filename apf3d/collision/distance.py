@@ -43,9 +43,14 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from apf3d.exceptions import InvalidParameter
 from apf3d.geometry import gjk
 from apf3d.geometry.kinematics import Kinematics, forward_chain
 from apf3d.geometry.obstacle import Obstacle
+from apf3d.geometry.pointcloud import PointCloud, box_segment_bound2, segment_point_distance2
+from apf3d.geometry.shapes import aabb_center as _aabb_center
+from apf3d.geometry.shapes import bounding_capsule as _bounding_capsule
+from apf3d.geometry.shapes import bounding_radius as _bounding_radius
 from apf3d.geometry.shapes import make_shape
 from apf3d.options import CONTROL_POINT_MODES
 from apf3d.robots.robot import Robot
@@ -159,6 +164,11 @@ class DistanceGeometry:
         gjk_tables: :func:`apf3d.geometry.gjk.pack` of the robot shapes, then the obstacles.
         support: (njoints, nv) :func:`support_mask` of the robot's model.
         moving: indices of the moving obstacles.
+        clouds: indices of the point-cloud obstacles (their pairs go through
+            :func:`_cloud_nearest`, never coal or the pair GJK; their broad-phase bound is the
+            cloud's box grown by the point radius).
+        robot_boxes: (S, 6) each robot shape's local AABB (lower xyz, upper xyz), the cheap
+            lower bound of the cloud kernel.
     """
 
     robot: Robot
@@ -177,6 +187,8 @@ class DistanceGeometry:
     gjk_tables: tuple[np.ndarray, np.ndarray, np.ndarray]
     support: np.ndarray
     moving: tuple[int, ...]
+    clouds: tuple[int, ...] = ()
+    robot_boxes: np.ndarray | None = None
 
     @classmethod
     def build(cls, robot: Robot, obstacles: tuple[Obstacle, ...] | list[Obstacle],
@@ -186,10 +198,16 @@ class DistanceGeometry:
 
         Raises:
             ValueError: unknown ``mode``.
+            InvalidParameter: a moving point cloud (clouds are static).
         """
         if mode not in CONTROL_POINT_MODES:
             raise ValueError(f"unknown control point mode {mode!r}")
         obstacles = tuple(obstacles)
+        clouds = tuple(k for k, o in enumerate(obstacles) if o.is_cloud)
+        for k in clouds:
+            if obstacles[k].is_moving:
+                raise InvalidParameter(f"point cloud {obstacles[k].name!r} moves: clouds are "
+                                       "static (give a new cloud each period instead)")
         rob_shapes, names, joints, rows, rob_table = _robot_part(robot, mode)
         obs_shapes, local, obs_rows = _obstacle_part(obstacles)
         self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
@@ -202,7 +220,8 @@ class DistanceGeometry:
             self_pairs=np.array(self_pairs, dtype=np.int64).reshape(-1, 2),
             gjk_tables=gjk.pack([rob_table, gjk.shape_table(list(obs_shapes))]),
             support=support_mask(robot.model),
-            moving=tuple(k for k, o in enumerate(obstacles) if o.is_moving))
+            moving=tuple(k for k, o in enumerate(obstacles) if o.is_moving),
+            clouds=clouds, robot_boxes=_local_boxes(rob_shapes) if clouds else None)
 
     @property
     def n_env(self) -> int:
@@ -240,17 +259,41 @@ def _obstacle_part(obstacles: tuple[Obstacle, ...]
                    ) -> tuple[tuple[coal.CollisionGeometry, ...], np.ndarray, np.ndarray]:
     """Coal shapes of the obstacles, their bounds' local centres and their unplaced rows (see
     :attr:`DistanceGeometry.obstacle_rows`)."""
-    shapes = [o.convex_geometry() for o in obstacles]
+    shapes = [_cloud_box(o.cloud) if o.is_cloud else o.convex_geometry() for o in obstacles]
     n = len(obstacles)
     local = np.zeros((n, 3))  # bound centre in the obstacle frame
     halves, radii = np.zeros((n, 3)), np.zeros(n)
     for k, (obs, shape) in enumerate(zip(obstacles, shapes, strict=True)):
-        halves[k], radii[k], local[k] = _obstacle_bound(obs, shape)
+        halves[k], radii[k], local[k] = cloud_bound(obs.cloud) if obs.is_cloud else \
+            _obstacle_bound(obs, shape)
     rows = np.zeros((n, 17))
     rows[:, 12:15] = halves
     rows[:, 15] = radii
     rows[:, 16] = np.sqrt((halves * halves).sum(axis=1)) + radii
     return tuple(shapes), local, rows
+
+
+def cloud_bound(cloud: PointCloud) -> tuple[np.ndarray, float, np.ndarray]:
+    """(half extents, radius, centre) of the broad-phase bound of a cloud: its points' box
+    grown by the point radius (world frame: clouds are stored in the world)."""
+    lo, hi = np.asarray(cloud.lower, dtype=float), np.asarray(cloud.upper, dtype=float)
+    return 0.5 * (hi - lo), cloud.point_radius, 0.5 * (hi + lo)
+
+
+def _cloud_box(cloud: PointCloud) -> coal.CollisionGeometry:
+    """A stand-in coal shape of a cloud (its box), for the tables; never queried."""
+    halves = 0.5 * (np.asarray(cloud.upper) - np.asarray(cloud.lower))
+    return make_shape("box", half_extents=np.maximum(halves, 1e-6))
+
+
+def _local_boxes(shapes: tuple[coal.CollisionGeometry, ...]) -> np.ndarray:
+    """(S, 6) local AABBs (lower, upper) of the robot shapes."""
+    out = np.zeros((len(shapes), 6))
+    for k, shape in enumerate(shapes):
+        shape.computeLocalAABB()
+        out[k, :3] = np.asarray(shape.aabb_local.min_, dtype=float)
+        out[k, 3:] = np.asarray(shape.aabb_local.max_, dtype=float)
+    return out
 
 
 class DistanceQuery:
@@ -306,6 +349,13 @@ class DistanceQuery:
         self._request = coal.DistanceRequest()
         self._results: list[coal.DistanceResult] = []
         self._functors: dict[int, coal.ComputeDistance] = {}
+        #: the obstacles' bound centres (a cloud's changes with :meth:`replace_cloud`)
+        self._obs_local = g.obstacle_local.copy()
+        #: the clouds' query structures by obstacle index (replaceable: :meth:`replace_cloud`)
+        self._clouds = {k: g.obstacles[k].cloud for k in g.clouds}
+        self._is_cloud = np.zeros(n, dtype=bool)
+        self._is_cloud[list(g.clouds)] = True
+        self._env_limit = self.influence_distance
         for k, obs in enumerate(g.obstacles):
             self.place_obstacle(k, obs.placement)
 
@@ -330,7 +380,25 @@ class DistanceQuery:
         self._pose_rot[self._n_s + k] = rot
         self._pose_trans[self._n_s + k] = trans
         self._obs[k, 0:9] = rot.ravel()
-        self._obs[k, 9:12] = rot @ self.geometry.obstacle_local[k] + trans
+        self._obs[k, 9:12] = rot @ self._obs_local[k] + trans
+
+    def replace_cloud(self, k: int, obstacle: Obstacle) -> None:
+        """Put the point cloud ``obstacle`` in place of cloud obstacle ``k`` (a new sensor frame:
+        its query structure is built once, ~5 ms per 100k points; nothing of the robot is
+        rebuilt).
+
+        Raises:
+            InvalidParameter: obstacle ``k`` or ``obstacle`` is not a point cloud.
+        """
+        if k not in self._clouds or not obstacle.is_cloud:
+            raise InvalidParameter(f"obstacle {k} and its replacement must be point clouds")
+        cloud = self._clouds[k] = obstacle.cloud
+        halves, radius, centre = cloud_bound(cloud)
+        self._obs[k, 12:15] = halves
+        self._obs[k, 15] = radius
+        self._obs[k, 16] = float(np.sqrt(halves @ halves)) + radius
+        self._obs_local[k] = centre
+        self.place_obstacle(k, pin.SE3.Identity())
 
     # ------------------------------------------------------------------ per step
     def update(self, q: np.ndarray) -> None:
@@ -359,13 +427,66 @@ class DistanceQuery:
     def _broad(self, within: float | None = None) -> tuple:
         env = self.influence_distance if within is None else within
         limit = self.self_influence_distance if within is None else within
+        self._env_limit = env
         return _broad_phase(self.homogeneous, self._rob_joint, self._rob, self._obs, self._self,
                             env, limit)
 
     def _nearest(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
                  world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
         """The nearest points of the candidate pairs ``idx`` (the fields of
-        :class:`BroadPhase`): compiled GJK for separated pairs, coal for the rest."""
+        :class:`BroadPhase`): the cloud pairs through :func:`_cloud_nearest`, the others
+        through :meth:`_nearest_solid`; robot-obstacle contacts (solid, then clouds) first."""
+        if not self._clouds:
+            return self._nearest_solid(idx, n_env, lower, used, world_rot, world_trans)
+        mask = self._is_cloud[idx[1, :n_env]]
+        if not mask.any():
+            return self._nearest_solid(idx, n_env, lower, used, world_rot, world_trans)
+        keep = np.concatenate([~mask, np.ones(idx.shape[1] - n_env, dtype=bool)])
+        solid = self._nearest_solid(idx[:, keep], n_env - int(mask.sum()), lower, used,
+                                    world_rot, world_trans)
+        cloud, cloud_lower = self._cloud_contacts(idx[:, :n_env][:, mask], world_rot,
+                                                  world_trans, self._env_limit)
+        n_solid = int(np.count_nonzero(~solid.is_self))
+        parts = [Contacts(*(f[:n_solid] for f in solid[:8]), 0.0), cloud,
+                 Contacts(*(f[n_solid:] for f in solid[:8]), 0.0)]
+        return Contacts(*(np.concatenate([c[i] for c in parts]) for i in range(8)),
+                        lower_bound=min(solid.lower_bound, cloud_lower))
+
+    def _cloud_contacts(self, idx: np.ndarray, world_rot: np.ndarray, world_trans: np.ndarray,
+                        cutoff: float) -> tuple[Contacts, float]:
+        """The contacts of the robot-cloud pairs ``idx`` (3, K) within ``cutoff`` (m), and the
+        lower bound of the pairs without one (``cutoff``; inf if every pair has one)."""
+        out = []
+        lower = np.inf
+        homog, rob, joints = self.homogeneous, self._rob, self._rob_joint
+        table, verts, graph = self._gjk
+        for o in np.unique(idx[1]).tolist():
+            cols = np.flatnonzero(idx[1] == o)
+            shapes = np.ascontiguousarray(idx[0, cols])
+            caps = np.empty((len(shapes), 7))
+            for c, cols_r in ((0, slice(4, 7)), (3, slice(7, 10))):
+                caps[:, c:c + 3] = world_points(homog, joints[shapes],
+                                                np.ascontiguousarray(rob[shapes, cols_r]))
+            caps[:, 6] = rob[shapes, 10]
+            pts, _, boxes, offsets, leaf = self._clouds[o].tree
+            dist, p1, p2, normal = _cloud_nearest(
+                pts, boxes, offsets, leaf, self._clouds[o].point_radius, shapes, caps,
+                world_rot, world_trans, self.geometry.robot_boxes, table, verts, graph,
+                float(cutoff))
+            hit = np.isfinite(dist)
+            if not hit.all():
+                lower = min(lower, float(cutoff))
+            s = shapes[hit]
+            out.append(Contacts(dist[hit], p1[hit], p2[hit], normal[hit], joints[s],
+                                np.zeros(len(s), np.int64), idx[2, cols][hit],
+                                np.zeros(len(s), dtype=bool), np.inf))
+        return Contacts(*(np.concatenate([c[i] for c in out]) for i in range(8)),
+                        lower_bound=lower), lower
+
+    def _nearest_solid(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
+                       world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
+        """The nearest points of the candidate pairs ``idx`` without clouds: compiled GJK for
+        separated pairs, coal for the rest."""
         n = idx.shape[1]
         if n == 0:
             return Contacts(_EMPTY_F, _EMPTY_3, _EMPTY_3, _EMPTY_3, _EMPTY, _EMPTY, _EMPTY,
@@ -442,6 +563,14 @@ class DistanceQuery:
         idx, n_env, _, used, world_rot, world_trans = self._broad(margin + 1e-9)
         if idx.shape[1] == 0:
             return False
+        if self._clouds:
+            cloud = np.zeros(idx.shape[1], dtype=bool)
+            cloud[:n_env] = self._is_cloud[idx[1, :n_env]]
+            if cloud.any():
+                hits, _ = self._cloud_contacts(idx[:, cloud], world_rot, world_trans, margin)
+                if len(hits.distance) and float(hits.distance.min()) <= margin:
+                    return True
+                idx = idx[:, ~cloud]
         self._place_robot(used, world_rot, world_trans)
         if not self._results:
             self._results.append(coal.DistanceResult())
@@ -631,6 +760,156 @@ def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_li
 
 
 @njit(cache=True)
+def _box_gap(box, rot, trans, p):  # pragma: no cover - compiled
+    """Distance (m) from world point ``p`` to the local AABB ``box`` (lower, upper) of a shape
+    placed at (rot, trans): a lower bound of the distance to the shape."""
+    g2 = 0.0
+    for k in range(3):  # local coordinate k = column k of rot . (p - trans)
+        c = (rot[0, k] * (p[0] - trans[0]) + rot[1, k] * (p[1] - trans[1])
+             + rot[2, k] * (p[2] - trans[2]))
+        g = max(box[k] - c, c - box[3 + k], 0.0)
+        g2 += g * g
+    return np.sqrt(g2) * (1.0 - 1e-9) - 1e-12
+
+
+@njit(cache=True)
+def _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges, point_row, eye, q1, q2,
+                    guess, work, sel, out1, out2, normal, best):  # pragma: no cover - compiled
+    """The ball (centre ``p``, radius ``pr``) against robot shape ``s``: its signed distance,
+    the witness points (``out1`` on the shape, ``out2`` on the ball) and the unit normal from
+    ``out2`` to ``out1``. Separated cores: GJK (a fresh start, no warm start: reproducible
+    whatever was asked before). Cores within gjk.CONTACT, or a run that does not converge:
+    ``nan`` (the caller uses the capsule). Known to be farther than ``best``: inf (GJK stops
+    at the first iteration that proves it)."""
+    guess[0] = guess[1] = guess[2] = 0.0
+    ra = table[s, 1]
+    d, ok = gjk.nearest(int(table[s, 0]), table[s, 2:], verts, starts, edges, rot[s],
+                        trans[s], gjk.POINT, point_row, verts, starts, edges, eye, p, q1, q2,
+                        guess, work, sel, best + ra + pr)
+    if d == np.inf:
+        return np.inf
+    if not ok or d - ra < gjk.CONTACT:
+        return np.nan
+    for r in range(3):
+        u = (q2[r] - q1[r]) / d
+        out1[r] = q1[r] + ra * u
+        out2[r] = q2[r] - pr * u
+        normal[r] = -u
+    return d - ra - pr
+
+
+@njit(cache=True)
+def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, aabbs, table,
+                   verts, graph, cutoff):  # pragma: no cover - compiled
+    """Per robot shape ``shapes[k]``: the cloud point whose ball is nearest to the shape, if
+    within ``cutoff`` (m): (distance (K,), inf where none; point on the shape (K, 3); point on
+    the ball (K, 3); unit normal from the ball to the shape (K, 3)).
+
+    Branch and bound on the cloud's tree (:class:`~apf3d.geometry.pointcloud.PointCloud`)
+    with the shape's bounding capsule ``caps[k]`` (world ends 0:3, 3:6, radius 6) as the bound:
+    a node is pruned when its box is farther from the capsule than the best exact distance so
+    far; a point is refined only when its capsule distance and its distance to the shape's
+    box (``aabbs``) are both below the best; the refinement is the exact ball-to-shape
+    distance by GJK (:func:`_point_to_shape`, stopped as soon as it proves a point farther
+    than the best). A core within gjk.CONTACT of the shape or inside it (penetration) gets its
+    capsule distance (a lower bound: the capsule contains the shape) and the normal from the
+    point to the capsule's axis; once a penetration is found, the points still to visit are
+    taken by their capsule distance (so a link deep in a cloud costs no GJK per point).
+    """
+    n = points.shape[0]
+    n_k = shapes.shape[0]
+    levels = offsets.shape[0] - 1
+    dist = np.full(n_k, np.inf)
+    p1 = np.zeros((n_k, 3))
+    p2 = np.zeros((n_k, 3))
+    normal = np.zeros((n_k, 3))
+    n_starts = verts.shape[0] + 1
+    starts, edges = graph[:n_starts], graph[n_starts:]
+    work = np.empty(gjk.WORK)
+    sel = np.empty(3, np.int64)
+    guess, q1, q2 = np.zeros(3), np.zeros(3), np.zeros(3)
+    w1, w2, wn = np.zeros(3), np.zeros(3), np.zeros(3)
+    point_row = np.zeros(5)
+    eye = np.eye(3)
+    stack_lev = np.empty(64 * levels + 2, np.int64)
+    stack_idx = np.empty(64 * levels + 2, np.int64)
+    slo, shi = np.empty(3), np.empty(3)
+    for k in range(n_k):
+        s = shapes[k]
+        reach = caps[k, 6] + pr
+        best = cutoff
+        found = False
+        ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
+        ux, uy, uz = caps[k, 3] - ax, caps[k, 4] - ay, caps[k, 5] - az
+        uu = ux * ux + uy * uy + uz * uz
+        for c in range(3):
+            slo[c] = min(caps[k, c], caps[k, 3 + c])
+            shi[c] = max(caps[k, c], caps[k, 3 + c])
+        stack_lev[0], stack_idx[0] = levels - 1, 0
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            lev, j = stack_lev[sp], stack_idx[sp]
+            limit = best + reach
+            if limit < 0.0:
+                break
+            if box_segment_bound2(boxes[offsets[lev] + j], ax, ay, az, ux, uy, uz, uu, slo,
+                                  shi) > limit * limit:
+                continue
+            if lev == 0:
+                for i in range(j * leaf, min((j + 1) * leaf, n)):
+                    d2, t = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[i, 0],
+                                                    points[i, 1], points[i, 2])
+                    lower = np.sqrt(d2) - reach
+                    if lower > best or (found and lower == best):
+                        continue
+                    p = points[i]
+                    gap = _box_gap(aabbs[s], rot[s], trans[s], p)
+                    if gap > 0.0 and gap - pr > best:  # outside the box: a lower bound
+                        continue
+                    if best < 0.0:  # a penetration is known: deeper ones by their capsule
+                        d = np.nan
+                    else:
+                        d = _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges,
+                                            point_row, eye, q1, q2, guess, work, sel, w1, w2,
+                                            wn, best)
+                    if np.isnan(d):  # touching or inside: the capsule's depth and axis
+                        d = lower
+                        fx, fy, fz = ax + t * ux - p[0], ay + t * uy - p[1], az + t * uz - p[2]
+                        norm = np.sqrt(fx * fx + fy * fy + fz * fz)
+                        if norm > 0.0:
+                            wn[0], wn[1], wn[2] = -fx / norm, -fy / norm, -fz / norm
+                        else:
+                            wn[0], wn[1], wn[2] = 0.0, 0.0, 1.0
+                        for r in range(3):
+                            w1[r] = p[r]
+                            w2[r] = p[r]
+                    if d < best or (not found and d <= best):
+                        best = d
+                        found = True
+                        dist[k] = d
+                        for r in range(3):
+                            p1[k, r], p2[k, r], normal[k, r] = w1[r], w2[r], wn[r]
+                continue
+            size_below = offsets[lev] - offsets[lev - 1]
+            c0 = 2 * j
+            if c0 + 1 < size_below:
+                # the farther child first on the stack, so that the nearer is searched first
+                lb0 = box_segment_bound2(boxes[offsets[lev - 1] + c0], ax, ay, az, ux, uy, uz,
+                                         uu, slo, shi)
+                lb1 = box_segment_bound2(boxes[offsets[lev - 1] + c0 + 1], ax, ay, az, ux, uy,
+                                         uz, uu, slo, shi)
+                first, second = (c0 + 1, c0) if lb0 <= lb1 else (c0, c0 + 1)
+                stack_lev[sp], stack_idx[sp] = lev - 1, first
+                stack_lev[sp + 1], stack_idx[sp + 1] = lev - 1, second
+                sp += 2
+            else:
+                stack_lev[sp], stack_idx[sp] = lev - 1, c0
+                sp += 1
+    return dist, p1, p2, normal
+
+
+@njit(cache=True)
 def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
                  self_limit):  # pragma: no cover - compiled
     """Candidate pairs of one configuration (``rob``, ``obs``: see :class:`DistanceGeometry`).
@@ -813,12 +1092,6 @@ def support_mask(model: pin.Model) -> np.ndarray:
     return mask
 
 
-def _bounding_radius(shape: coal.CollisionGeometry) -> float:
-    """Radius (m) of a sphere around the shape's local AABB centre that contains it."""
-    shape.computeLocalAABB()
-    return float(shape.aabb_radius)
-
-
 def _obstacle_bound(obstacle: Obstacle, shape: coal.CollisionGeometry
                     ) -> tuple[np.ndarray, float, np.ndarray]:
     """(half extents, radius, local centre) of a box-plus-radius bound of an obstacle."""
@@ -834,32 +1107,3 @@ def _obstacle_bound(obstacle: Obstacle, shape: coal.CollisionGeometry
     shape.computeLocalAABB()
     box = shape.aabb_local
     return 0.5 * (np.asarray(box.max_) - np.asarray(box.min_)), 0.0, _aabb_center(shape)
-
-
-def _aabb_center(shape: coal.CollisionGeometry) -> np.ndarray:
-    shape.computeLocalAABB()
-    return np.array(shape.aabb_center, dtype=float)
-
-
-def _bounding_capsule(shape: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float]:
-    """(end a, end b, radius) of a capsule that contains the shape, in the shape's frame.
-
-    Capsules are exact; a convex mesh gets its vertices' principal axis as the segment and the
-    largest vertex distance to it as the radius (a capsule is convex, so containing the vertices
-    means containing the hull); other shapes get their bounding sphere.
-    """
-    if isinstance(shape, coal.Capsule):
-        half = np.array([0.0, 0.0, shape.halfLength])
-        return -half, half, float(shape.radius)
-    if isinstance(shape, coal.Convex) and shape.num_points >= 2:
-        pts = np.asarray(shape.points(), dtype=float)
-        mean = pts.mean(axis=0)
-        axis = np.linalg.svd(pts - mean, full_matrices=False)[2][0]
-        t = (pts - mean) @ axis
-        a, b = mean + t.min() * axis, mean + t.max() * axis
-        u = b - a
-        s = np.clip((pts - a) @ u / max(float(u @ u), 1e-18), 0.0, 1.0)
-        radius = float(np.sqrt(((pts - a - s[:, None] * u) ** 2).sum(axis=1)).max())
-        return a, b, radius * (1.0 + 1e-9) + 1e-12
-    center = _aabb_center(shape)
-    return center, center, _bounding_radius(shape)

@@ -4,12 +4,23 @@ This module shares no distance code with the planner: it builds its own pinocchi
 ``GeometryModel`` from the robot's exact collision objects (meshes as BVHs, not hulls) and the
 obstacles' exact shapes, interpolates the path so that no joint moves more than ``resolution``
 between two checks, and runs boolean collision checks (environment and self).
+
+Point clouds (:class:`~apf3d.geometry.pointcloud.PointCloud`) are checked against the exact link
+geometry without coal's broad phase: a point collides when its ball (``point_radius``) touches
+the link. Sound for every link: the candidates are the points whose ball comes within the link's
+convex shape (:attr:`~apf3d.robots.robot.Robot.distance_shapes`: the primitive itself, or the
+convex hull of a mesh, which contains the mesh), found exactly by
+:meth:`~apf3d.geometry.pointcloud.PointCloud.within` (closed-form distances, no point within
+the stated radius missed); a primitive link collides with any candidate, a mesh link (a BVH)
+with a candidate whose ball coal's sphere-vs-BVH check says touches the mesh (coal's semantics of
+a mesh: its triangles, as for the primitive obstacles).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import coal
@@ -75,9 +86,14 @@ class CollisionChecker:
             robot.model, self.geom_model, self.geom_data)
         self._links = self._robot.getCollisionObjects()
         self.obstacles = tuple(obstacles)
+        self._clouds = [o for o in self.obstacles if o.is_cloud]
+        self._solid = [o for o in self.obstacles if not o.is_cloud]
         self._objects = [coal.CollisionObject(o.geometry(), _transform(o.placement))
-                         for o in self.obstacles]
-        self._moving = [k for k, o in enumerate(self.obstacles) if o.is_moving]
+                         for o in self._solid]
+        self._link_checks = [_LinkCheck.of(obj.geometry, hull) for obj, hull in zip(
+            self.geom_model.geometryObjects, robot.distance_shapes, strict=True)] \
+            if self._clouds else []
+        self._moving = [k for k, o in enumerate(self._solid) if o.is_moving]
         self._world = coal.DynamicAABBTreeCollisionManager()
         if self._objects:
             self._world.registerObjects(self._objects)
@@ -94,7 +110,7 @@ class CollisionChecker:
         """Place the moving obstacles at time ``t`` (s)."""
         for k in self._moving:
             obj = self._objects[k]
-            obj.setTransform(_transform(self.obstacles[k].placement_at(t)))
+            obj.setTransform(_transform(self._solid[k].placement_at(t)))
             obj.computeAABB()
         if self._moving:
             self._world.update()
@@ -105,12 +121,24 @@ class CollisionChecker:
         self._robot.update(False)
 
     def _hits_world(self) -> bool:
+        if self._clouds and self._cloud_hit() is not None:
+            return True
         if not self._objects:
             return False
         callback = coal.CollisionCallBackDefault()
         callback.data.request = self._request
         self._robot.getManager().collide(self._world, callback)
         return bool(callback.data.result.isCollision())
+
+    def _cloud_hit(self) -> tuple[int, str] | None:
+        """(link index, cloud name) of the first link touching a cloud point, links in order,
+        clouds in scene order (the robot placed by :meth:`_place`)."""
+        for g, check in enumerate(self._link_checks):
+            pose = self.geom_data.oMg[g]
+            for cloud in self._clouds:
+                if check.touches(cloud, pose.rotation, pose.translation):
+                    return g, cloud.name
+        return None
 
     def _hits_self(self) -> bool:
         """Self pairs, through the robot's broad-phase manager (placed by :meth:`_place`)."""
@@ -133,10 +161,13 @@ class CollisionChecker:
                 self._world.collide(link, callback)
                 if not callback.data.result.isCollision():
                     continue
-                for obs, obj in zip(self.obstacles, self._objects, strict=True):
+                for obs, obj in zip(self._solid, self._objects, strict=True):
                     result = coal.CollisionResult()
                     if coal.collide(link, obj, self._request, result):
                         return self.robot.link_names[g], obs.name, False
+            hit = self._cloud_hit()
+            if hit is not None:
+                return self.robot.link_names[hit[0]], hit[1], False
         if self._hits_self():
             # the self pairs in order, to name the first colliding one (only after a hit)
             pin.computeCollisions(self.robot.model, self.data, self.geom_model, self.geom_data,
@@ -168,6 +199,38 @@ class CollisionChecker:
                 link, other, is_self = hit
                 return Validation(False, checks, Collision(step, link, other, q.copy(), is_self))
         return Validation(True, checks)
+
+
+@dataclass(frozen=True)
+class _LinkCheck:
+    """One link's exact check against cloud points: its convex shape finds the candidates,
+    its exact shape (when a mesh) decides."""
+
+    hull: coal.CollisionGeometry
+    mesh: coal.CollisionGeometry | None
+
+    @classmethod
+    def of(cls, exact: coal.CollisionGeometry, hull: coal.CollisionGeometry) -> _LinkCheck:
+        return cls(hull, exact if isinstance(exact, coal.BVHModelBase) else None)
+
+    def touches(self, obstacle: Obstacle, rot: np.ndarray, trans: np.ndarray) -> bool:
+        """Whether a point's ball of the cloud ``obstacle`` touches the link at (rot, trans)."""
+        cloud = obstacle.cloud
+        idx, dist = cloud.within(self.hull, (rot, trans), 0.0)
+        if not len(idx):
+            return False
+        if self.mesh is None:
+            return True
+        ball = coal.Sphere(max(cloud.point_radius, 1e-12))
+        link = coal.Transform3s(rot, trans)
+        request = coal.CollisionRequest()
+        points = np.asarray(obstacle.points)
+        for k in np.argsort(dist, kind="stable").tolist():
+            result = coal.CollisionResult()
+            if coal.collide(self.mesh, link, ball, coal.Transform3s(np.eye(3), points[idx[k]]),
+                            request, result):
+                return True
+        return False
 
 
 def _transform(pose: pin.SE3) -> coal.Transform3s:

@@ -272,12 +272,14 @@ def _move(w, wa, wb, sel, m):  # pragma: no cover - compiled
 @njit(cache=True)
 def nearest(kind_a, par_a, verts_a, starts_a, edges_a, rot_a, trans_a,
             kind_b, par_b, verts_b, starts_b, edges_b, rot_b, trans_b,
-            p1, p2, guess, work, sel):  # pragma: no cover - compiled
+            p1, p2, guess, work, sel, bound=np.inf):  # pragma: no cover - compiled
     """GJK between the cores of two shapes: (core distance, ok); the cores' witness points in
     ``p1``, ``p2``. ``ok`` is False when the cores come within :data:`CONTACT` of each other or
     the run does not converge (the caller asks coal). ``guess``: the direction to search first
     (the pair's last ``p1 - p2``, a warm start; zero: the shapes' origins), updated. ``work``
-    (:data:`WORK`,) and ``sel`` (3,) are scratch."""
+    (:data:`WORK`,) and ``sel`` (3,) are scratch. ``bound``: stop with (inf, True) as soon as
+    the distance is known to exceed it (the lower bound ``v.w / |v|`` of an iteration; the
+    witness points are then not set); the default never stops early."""
     w = work[0:12].reshape(4, 3)
     wa = work[12:24].reshape(4, 3)
     wb = work[24:36].reshape(4, 3)
@@ -311,6 +313,9 @@ def nearest(kind_a, par_a, verts_a, starts_a, edges_a, rot_a, trans_a,
         hb = _support(kind_b, par_b, verts_b, starts_b, edges_b, hb, rot_b, trans_b, vx, vy, vz,
                       sb)
         wx, wy, wz = sa[0] - sb[0], sa[1] - sb[1], sa[2] - sb[2]
+        vw = vx * wx + vy * wy + vz * wz
+        if vw > 0.0 and vw * vw > bound * bound * vv:
+            return np.inf, True  # every point of the difference is farther than bound
         if vv - (vx * wx + vy * wy + vz * wz) <= TOLERANCE * vv:
             ok = True  # no support point is closer: v is the closest point
             break

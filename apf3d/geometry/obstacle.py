@@ -1,19 +1,29 @@
-"""The :class:`Obstacle` value: a shape, a pose and an optional motion, with the bounds its
-values must keep (:func:`out_of_bounds`). Pure geometry: it knows no robot and no scene file."""
+"""The :class:`Obstacle` value: a shape, a pose and an optional motion, or a sensed point cloud,
+with the bounds its values must keep (:func:`out_of_bounds`). Pure geometry: no scene file."""
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import coal
 import numpy as np
 import pinocchio as pin
 
-from apf3d.geometry import shapes
+from apf3d.exceptions import InvalidParameter
+from apf3d.geometry import camera, shapes
+from apf3d.geometry.pointcloud import POINT_RADIUS, PointCloud
 
-OBSTACLE_TYPES = shapes.SHAPE_KINDS
+#: The obstacle types of an :class:`Obstacle`: the shapes and ``pointcloud`` (scene files also
+#: have ``depth``, turned into a ``pointcloud`` when loaded).
+OBSTACLE_TYPES = (*shapes.SHAPE_KINDS, "pointcloud")
+#: Margin (m) of the depth self-filter: points within each link's bounding capsule plus this
+#: margin, at the configuration the image was taken, are removed
+#: (:meth:`Obstacle.depth_image`).
+SELF_FILTER_MARGIN = 0.02
 #: The size keys of each obstacle type (the obstacle's attributes a shape is built from).
 SIZE_KEYS: dict[str, tuple[str, ...]] = {
     "sphere": ("radius",),
@@ -21,6 +31,7 @@ SIZE_KEYS: dict[str, tuple[str, ...]] = {
     "cylinder": ("radius", "length"),
     "capsule": ("radius", "length"),
     "mesh": ("file",),
+    "pointcloud": (),
 }
 
 #: Largest |coordinate| (m) of an obstacle's position or waypoint. Far beyond any arm's reach;
@@ -57,6 +68,17 @@ class Obstacle:
         velocity: constant linear velocity (m/s), shape (3,), or None.
         angular_velocity: constant angular velocity (rad/s, world frame), shape (3,), or None.
         waypoints: timed positions, rows ``[t, x, y, z]`` (s, m), or None.
+        points: a ``pointcloud``'s points (m), shape (N, 3), in the **world** frame (the sensor
+            pose already applied; ``position`` and ``quaternion_xyzw`` stay the identity).
+        point_radius: radius (m) of the ball each point stands for (``pointcloud``).
+        source: the scene-file keys a ``pointcloud`` was read from (``file`` absolute,
+            ``position``, ``quaternion_xyzw``; or a ``depth`` obstacle's keys), written back by
+            :meth:`to_dict`; None for a cloud given as an array (written inline).
+
+    Point clouds are static (a moving one is refused by
+    :func:`apf3d.problems.checks.obstacle_problem`; a reactive controller gets a new cloud each
+    period instead). Their query structure (:attr:`cloud`) is built once per obstacle, on first
+    use.
     """
 
     name: str
@@ -71,6 +93,83 @@ class Obstacle:
     velocity: np.ndarray | None = None
     angular_velocity: np.ndarray | None = None
     waypoints: np.ndarray | None = None
+    points: np.ndarray | None = None
+    point_radius: float = POINT_RADIUS
+    source: Mapping[str, Any] | None = None
+
+    # ------------------------------------------------------------------ point clouds
+    @classmethod
+    def point_cloud(cls, points: np.ndarray, name: str = "cloud",
+                    point_radius: float = POINT_RADIUS, position: Sequence[float] | None = None,
+                    quaternion_xyzw: Sequence[float] | None = None) -> Obstacle:
+        """A ``pointcloud`` obstacle of ``points`` (m, (N, 3)) given in the sensor frame
+        (``position``, ``quaternion_xyzw`` in the world; identity when None).
+
+        Raises:
+            InvalidParameter: not (N, 3) with N >= 1, a NaN or infinite coordinate, a bad pose
+                or point radius.
+        """
+        pts = camera.points_array(points, "points")
+        if len(pts) == 0:
+            raise InvalidParameter("a point cloud needs at least one point, got none")
+        if not np.isfinite(pts).all():
+            raise InvalidParameter("point cloud coordinates must be finite (no NaN or inf)")
+        if position is not None or quaternion_xyzw is not None:
+            pts = camera.transform_points(
+                pts, np.zeros(3) if position is None else position,
+                [0.0, 0.0, 0.0, 1.0] if quaternion_xyzw is None else quaternion_xyzw)
+        radius = _point_radius(point_radius)
+        return cls(name=name, type="pointcloud", position=np.zeros(3), points=pts,
+                   point_radius=radius)
+
+    @classmethod
+    def depth_image(cls, depth: np.ndarray, intrinsics: Sequence[float],
+                    pose: tuple[Sequence[float], Sequence[float]], max_range: float = np.inf,
+                    robot: _HasLinkCapsules | None = None, q: np.ndarray | None = None,
+                    margin: float = SELF_FILTER_MARGIN, name: str = "depth",
+                    point_radius: float = POINT_RADIUS, stride: int = 1) -> Obstacle:
+        """A ``pointcloud`` obstacle from a depth image
+        (:func:`apf3d.geometry.camera.depth_to_points`: the ROS optical frame, x right, y
+        down, z forward; ``pose`` = (position, quaternion_xyzw) of the optical frame in the
+        world; depth z in float metres or uint16 millimetres; zero, NaN and > ``max_range`` are
+        no reading).
+
+        With ``robot`` and ``q`` (the configuration the image was taken at), the points on
+        the robot are removed first: every point within a link's bounding capsule
+        (:meth:`apf3d.robots.robot.Robot.link_capsules`) plus ``margin`` m. A camera that sees
+        the arm must not freeze it.
+
+        Raises:
+            InvalidParameter: a bad image, intrinsics or pose; ``robot`` without ``q``; no
+                point left.
+        """
+        pts = camera.depth_to_points(depth, intrinsics, pose, max_range, stride)
+        if robot is not None:
+            if q is None:
+                raise InvalidParameter("the self-filter needs q, the configuration of the "
+                                       "robot when the image was taken")
+            pts = camera.remove_points_near(pts, margin=margin,
+                                            capsules=robot.link_capsules(q))
+        if len(pts) == 0:
+            raise InvalidParameter("the depth image has no point left (no reading within "
+                                   "max_range, or every point on the robot)")
+        return cls.point_cloud(pts, name=name, point_radius=point_radius)
+
+    @property
+    def is_cloud(self) -> bool:
+        """True for a ``pointcloud`` obstacle."""
+        return self.type == "pointcloud"
+
+    @functools.cached_property
+    def cloud(self) -> PointCloud:
+        """The query structure of a ``pointcloud`` (built once, ~5 ms per 100k points).
+
+        Raises:
+            InvalidParameter: not a point cloud.
+        """
+        if not self.is_cloud or self.points is None:
+            raise InvalidParameter(f"obstacle {self.name!r} is a {self.type}, not a point cloud")
+        return PointCloud(self.points, self.point_radius)
 
     @property
     def is_moving(self) -> bool:
@@ -107,7 +206,14 @@ class Obstacle:
         return pin.SE3(quat.matrix(), np.asarray(self.position, dtype=float))
 
     def geometry(self) -> coal.CollisionGeometry:
-        """The exact coal shape (a BVH for meshes): :func:`apf3d.geometry.shapes.make_shape`."""
+        """The exact coal shape (a BVH for meshes): :func:`apf3d.geometry.shapes.make_shape`.
+
+        Raises:
+            InvalidParameter: a point cloud (it has no coal shape: use :attr:`cloud`).
+        """
+        if self.is_cloud:
+            raise InvalidParameter(f"obstacle {self.name!r} is a point cloud: it has no coal "
+                                   "shape (use .cloud)")
         return shapes.make_shape(self.type, radius=self.radius, half_extents=self.half_extents,
                                  length=self.length, file=self.file, scale=self.scale)
 
@@ -116,7 +222,15 @@ class Obstacle:
         return shapes.convex(self.geometry())
 
     def to_dict(self) -> dict[str, Any]:
-        """The obstacle as problem-set/1 keys."""
+        """The obstacle as problem-set/1 keys (a cloud: its source keys, else inline points)."""
+        if self.is_cloud:
+            if self.source is not None:
+                return {"name": self.name, "type": "pointcloud",
+                        **{k: _plain(v) for k, v in self.source.items()},
+                        "point_radius": self.point_radius}
+            return {"name": self.name, "type": "pointcloud",
+                    "points": np.asarray(self.points).tolist(),
+                    "point_radius": self.point_radius}
         out: dict[str, Any] = {"name": self.name, "type": self.type,
                                "position": np.asarray(self.position).tolist(),
                                "quaternion_xyzw": np.asarray(self.quaternion_xyzw).tolist()}
@@ -124,6 +238,61 @@ class Obstacle:
             value = getattr(self, key)
             out[key] = str(value) if key == "file" else np.asarray(value).tolist()
         return out
+
+
+class _HasLinkCapsules(Protocol):
+    """A robot (:class:`apf3d.robots.robot.Robot`), as the depth self-filter sees it."""
+
+    def link_capsules(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World capsules (a, b, radii) containing the links at ``q``."""
+
+
+def _point_radius(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InvalidParameter(f"point_radius must be a number (m), got {value!r}")
+    if not 0.0 <= float(value) <= MAX_SIZE:
+        raise InvalidParameter(f"point_radius must lie within [0, {MAX_SIZE:.0e}] m, got "
+                               f"{value!r}")
+    return float(value)
+
+
+def _plain(value: Any) -> Any:
+    """A JSON value of a source key (paths as strings, arrays as lists)."""
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def cloud_problem(obs: Obstacle) -> tuple[str, str] | None:
+    """The first problem of a ``pointcloud`` obstacle as (key, reason), or None: (N, 3) finite
+    points within :data:`MAX_COORDINATE` m, N >= 1, a point radius in [0, :data:`MAX_SIZE`] m,
+    and no motion (clouds are static)."""
+    for key in ("velocity", "angular_velocity", "waypoints"):
+        if getattr(obs, key) is not None:
+            return key, ("a point cloud is static: give the reactive controller a new cloud "
+                         "each period instead of a moving one")
+    if obs.points is None:
+        return "points", "missing (a pointcloud needs points or a file)"
+    try:
+        pts = np.asarray(obs.points, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return "points", "must be [x, y, z] numbers"
+    if pts.ndim != 2 or pts.shape[1:] != (3,) or len(pts) == 0:
+        return "points", f"must be a non-empty list of [x, y, z], got shape {pts.shape}"
+    bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
+    if len(bad):
+        return f"points[{int(bad[0])}]", f"must be finite, got {pts[bad[0]].tolist()!r}"
+    far = np.flatnonzero(np.abs(pts).max(axis=1) > MAX_COORDINATE)
+    if len(far):
+        return f"points[{int(far[0])}]", f"coordinate beyond the scene's bounds " \
+            f"({MAX_COORDINATE:.0e} m)"
+    try:
+        _point_radius(obs.point_radius)
+    except InvalidParameter as exc:
+        return "point_radius", str(exc).removeprefix("point_radius ")
+    return None
 
 
 def out_of_bounds(obs: Obstacle) -> tuple[str, str] | None:

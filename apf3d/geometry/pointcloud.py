@@ -133,6 +133,12 @@ class PointCloud:
     def __len__(self) -> int:
         return len(self.points)
 
+    @property
+    def tree(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """(points in tree order, their input indices, node boxes, level offsets, leaf size):
+        the arrays compiled queries elsewhere traverse (see the module docstring)."""
+        return self.points, self.order, self._boxes, self._offsets, self.leaf_size
+
     # ------------------------------------------------------------------ planner
     def nearest_to_capsules(self, a: np.ndarray, b: np.ndarray, radius: np.ndarray,
                             cutoff: float) -> CapsuleHits:

@@ -70,3 +70,39 @@ def convex(shape: coal.CollisionGeometry) -> coal.CollisionGeometry:
     if isinstance(shape, coal.BVHModelBase):
         return meshes.convex_hull(shape)
     return shape
+
+
+def bounding_radius(shape: coal.CollisionGeometry) -> float:
+    """Radius (m) of a sphere around the shape's local AABB centre that contains it."""
+    shape.computeLocalAABB()
+    return float(shape.aabb_radius)
+
+
+def aabb_center(shape: coal.CollisionGeometry) -> np.ndarray:
+    """Centre of the shape's local AABB (its own frame)."""
+    shape.computeLocalAABB()
+    return np.array(shape.aabb_center, dtype=float)
+
+
+def bounding_capsule(shape: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float]:
+    """(end a, end b, radius) of a capsule that contains the shape, in the shape's frame.
+
+    Capsules are exact; a convex mesh gets its vertices' principal axis as the segment and the
+    largest vertex distance to it as the radius (a capsule is convex, so containing the vertices
+    means containing the hull); other shapes get their bounding sphere.
+    """
+    if isinstance(shape, coal.Capsule):
+        half = np.array([0.0, 0.0, shape.halfLength])
+        return -half, half, float(shape.radius)
+    if isinstance(shape, coal.Convex) and shape.num_points >= 2:
+        pts = np.asarray(shape.points(), dtype=float)
+        mean = pts.mean(axis=0)
+        axis = np.linalg.svd(pts - mean, full_matrices=False)[2][0]
+        t = (pts - mean) @ axis
+        a, b = mean + t.min() * axis, mean + t.max() * axis
+        u = b - a
+        s = np.clip((pts - a) @ u / max(float(u @ u), 1e-18), 0.0, 1.0)
+        radius = float(np.sqrt(((pts - a - s[:, None] * u) ** 2).sum(axis=1)).max())
+        return a, b, radius * (1.0 + 1e-9) + 1e-12
+    center = aabb_center(shape)
+    return center, center, bounding_radius(shape)

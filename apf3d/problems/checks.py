@@ -18,12 +18,14 @@ import numpy.typing as npt
 
 from apf3d.collision.validate import CollisionChecker
 from apf3d.exceptions import GoalInCollision, InvalidParameter, StartInCollision
+from apf3d.geometry.camera import unit_quaternion as unit_quaternion  # one copy, re-exported
 from apf3d.geometry.obstacle import (
     MAX_SCALE,
     MIN_SCALE,
     OBSTACLE_TYPES,
     SIZE_KEYS,
     Obstacle,
+    cloud_problem,
     out_of_bounds,
 )
 from apf3d.problems.scene import Goal, Scene
@@ -34,19 +36,6 @@ Problem = tuple[str, str]
 
 
 # ---------------------------------------------------------------------- values
-def unit_quaternion(quat: npt.ArrayLike) -> np.ndarray | None:
-    """``quat`` normalised, or None for a zero quaternion (norm below 1e-9). Huge components
-    (beyond ~1e154, where the norm overflows) are divided by the largest one first."""
-    quat = np.asarray(quat, dtype=float)
-    big = float(np.max(np.abs(quat)))
-    if big > 1e150:  # the norm would overflow (then it is at least 1 after the division)
-        quat = quat / big
-    norm = float(np.linalg.norm(quat))
-    if norm < 1e-9:
-        return None
-    return quat / norm
-
-
 def quaternion_problem(quat: npt.ArrayLike, key: str) -> Problem | None:
     """A zero quaternion (see :func:`unit_quaternion`) at ``key``."""
     return (key, "zero quaternion") if unit_quaternion(quat) is None else None
@@ -87,11 +76,14 @@ def scale_problem(scale: np.ndarray) -> Problem | None:
 
 def obstacle_problem(obs: Obstacle) -> Problem | None:
     """A known type, a non-zero quaternion, finite positive sizes, a mesh file and a sane scale,
+    a point cloud's points and radius (:func:`~apf3d.geometry.obstacle.cloud_problem`),
     and values within the scene's bounds (:func:`apf3d.geometry.obstacle.out_of_bounds`); keys
     relative to the obstacle (``radius``, ``half_extents[1]``)."""
     bad = type_problem(obs.type)
     if bad is not None:
         return bad
+    if obs.type == "pointcloud":
+        return cloud_problem(obs)
     quat = _floats(obs.quaternion_xyzw, (4,))
     if quat is None:
         return "quaternion_xyzw", f"must be 4 finite numbers, got {obs.quaternion_xyzw!r}"

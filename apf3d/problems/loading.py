@@ -24,9 +24,11 @@ import numpy as np
 
 from apf3d.exceptions import Apf3dError, InvalidParameter, SceneError
 from apf3d.geometry import meshes, shapes
-from apf3d.geometry.obstacle import SIZE_KEYS
+from apf3d.geometry.obstacle import SELF_FILTER_MARGIN, SIZE_KEYS
 from apf3d.geometry.obstacle import Obstacle as Obstacle  # its old home: apf3d.problems.scene
+from apf3d.geometry.pointcloud import POINT_RADIUS
 from apf3d.options import PlannerOptions
+from apf3d.problems import sensors
 from apf3d.problems.checks import (
     Problem,
     check_endpoints,
@@ -45,6 +47,10 @@ from apf3d.robots.robot import EXAMPLE_ROBOTS, Robot
 _OBSTACLE_KEYS = {"name", "type", "position", "quaternion_xyzw", "radius", "half_extents",
                   "length", "file", "scale", "color", "velocity", "angular_velocity",
                   "waypoints"}
+_CLOUD_KEYS = {"name", "type", "file", "points", "position", "quaternion_xyzw", "point_radius",
+               "color"}
+_DEPTH_KEYS = {"name", "type", "file", "intrinsics", "position", "quaternion_xyzw", "max_range",
+               "point_radius", "self_filter_margin", "stride", "color"}
 _SCENE_KEYS = {"name", "robot", "start", "goal", "obstacles", "planner", "description"}
 _ROBOT_KEYS = {"name", "urdf", "srdf", "package_dirs", "locked_joints", "end_effector"}
 _GOAL_KEYS = {"q", "position", "orientation_xyzw"}
@@ -155,7 +161,7 @@ def scene_from_dict(data: Mapping[str, Any], file: str | Path | None = None, *,
     robot = _robot(ctx, data["robot"], "robot")
     start = _configuration(ctx, robot, data.get("start"), "start")
     goal = _goal(ctx, robot, data.get("goal"))
-    obstacles = _obstacles(ctx, data.get("obstacles", []), "obstacles")
+    obstacles = _obstacles(ctx, data.get("obstacles", []), "obstacles", (robot, start))
     planner = _planner_table(ctx, data.get("planner", {}), "planner")
     scene = Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
                   planner=dict(planner), source=ctx.path, set_name=name)
@@ -345,19 +351,25 @@ def _quaternion(ctx: _Ctx, value: Any, key: str) -> np.ndarray:
     return unit_quaternion(quat)  # type: ignore[return-value]  # not None: checked
 
 
-def _obstacles(ctx: _Ctx, value: Any, key: str) -> tuple[Obstacle, ...]:
+def _obstacles(ctx: _Ctx, value: Any, key: str, robot_at: tuple[Robot, np.ndarray]
+               ) -> tuple[Obstacle, ...]:
+    """The obstacles; ``robot_at`` (robot, start) is the depth self-filter's configuration."""
     if not isinstance(value, list):
         raise ctx.error(key, "must be a list of tables")
-    out = tuple(_obstacle(ctx, item, f"{key}[{i}]") for i, item in enumerate(value))
+    out = tuple(_obstacle(ctx, item, f"{key}[{i}]", robot_at) for i, item in enumerate(value))
     dup = duplicate_name(out)
     if dup is not None:
         raise ctx.error(f"{key}[{dup[0]}].name", dup[1])
     return out
 
 
-def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
+def _obstacle(ctx: _Ctx, item: Any, key: str, robot_at: tuple[Robot, np.ndarray]) -> Obstacle:
     if not isinstance(item, Mapping):
         raise ctx.error(key, f"must be a table, got {item!r}")
+    if item.get("type") == "pointcloud":
+        return _cloud_obstacle(ctx, item, key)
+    if item.get("type") == "depth":
+        return _depth_obstacle(ctx, item, key, robot_at)
     ctx.keys(item, _OBSTACLE_KEYS, key)
     name = ctx.string(item, "name", key)
     _check(ctx, type_problem(item.get("type")), key)
@@ -378,6 +390,112 @@ def _obstacle(ctx: _Ctx, item: Any, key: str) -> Obstacle:
     if kind == "mesh":
         args.update(_mesh_args(ctx, item, key))
     obstacle = Obstacle(**args)
+    _check(ctx, obstacle_problem(obstacle), key)
+    return obstacle
+
+
+def _sensor_pose(ctx: _Ctx, item: Mapping[str, Any], key: str
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The sensor frame (position, unit quaternion xyzw) in the world; identity when absent."""
+    position = ctx.vector(item["position"], f"{key}.position", 3) if "position" in item \
+        else np.zeros(3)
+    quat = _quaternion(ctx, item["quaternion_xyzw"], f"{key}.quaternion_xyzw") \
+        if "quaternion_xyzw" in item else np.array([0.0, 0.0, 0.0, 1.0])
+    return position, quat
+
+
+def _point_radius(ctx: _Ctx, item: Mapping[str, Any], key: str) -> float:
+    if "point_radius" not in item:
+        return POINT_RADIUS
+    radius = ctx.number(item["point_radius"], f"{key}.point_radius")
+    if radius < 0:
+        raise ctx.error(f"{key}.point_radius", f"must be >= 0 (m), got {radius!r}")
+    return radius
+
+
+def _sensor_file(ctx: _Ctx, item: Mapping[str, Any], key: str, read: Any) -> tuple[Path, Any]:
+    """(absolute path, ``read(path)``) of a sensor file; its SceneError as this file's, at
+    ``key.file``."""
+    path = _resolve(ctx, item["file"], f"{key}.file")
+    try:
+        return path, read(path)
+    except SceneError as exc:
+        part = f"{exc.key}: " if exc.key else ""
+        raise ctx.error(f"{key}.file", f"{path}: {part}{exc.reason}") from exc
+
+
+def _cloud_obstacle(ctx: _Ctx, item: Mapping[str, Any], key: str) -> Obstacle:
+    """A ``pointcloud``: ``file`` (PLY/PCD/NPY, relative to this file) or inline ``points``,
+    in the sensor frame ``position``/``quaternion_xyzw``; its points stored in the world."""
+    ctx.keys(item, _CLOUD_KEYS, key)
+    name = ctx.string(item, "name", key)
+    if ("file" in item) == ("points" in item):
+        raise ctx.error(key, "a pointcloud needs exactly one of file and points")
+    position, quat = _sensor_pose(ctx, item, key)
+    radius = _point_radius(ctx, item, key)
+    source: dict[str, Any] | None = None
+    if "file" in item:
+        path, local = _sensor_file(ctx, item, key, sensors.read_points)
+        source = {"file": str(path), "position": position.tolist(),
+                  "quaternion_xyzw": quat.tolist()}
+    else:
+        local = _inline_points(ctx, item["points"], f"{key}.points")
+    obstacle = Obstacle.point_cloud(local, name=name, point_radius=radius, position=position,
+                                    quaternion_xyzw=quat)
+    obstacle = dataclasses.replace(obstacle, source=source)
+    _check(ctx, obstacle_problem(obstacle), key)
+    return obstacle
+
+
+def _inline_points(ctx: _Ctx, value: Any, key: str) -> np.ndarray:
+    if not isinstance(value, list) or not value:
+        raise ctx.error(key, "must be a non-empty list of [x, y, z] (the cloud is empty)")
+    if len(value) > sensors.MAX_POINTS:
+        raise ctx.error(key, f"{len(value)} points; the limit is {sensors.MAX_POINTS}")
+    return np.array([ctx.vector(p, f"{key}[{i}]", 3) for i, p in enumerate(value)])
+
+
+def _depth_obstacle(ctx: _Ctx, item: Mapping[str, Any], key: str,
+                    robot_at: tuple[Robot, np.ndarray]) -> Obstacle:
+    """A ``depth`` image (16-bit PNG in mm or NPY in m) turned into a ``pointcloud``: the ROS
+    optical frame at ``position``/``quaternion_xyzw``, ``intrinsics = [fx, fy, cx, cy]``,
+    pixels beyond ``max_range`` dropped, the points on the robot at the start removed (each
+    link's bounding capsule plus ``self_filter_margin``, default
+    :data:`~apf3d.geometry.obstacle.SELF_FILTER_MARGIN`)."""
+    ctx.keys(item, _DEPTH_KEYS, key)
+    name = ctx.string(item, "name", key)
+    for required in ("file", "intrinsics"):
+        if required not in item:
+            raise ctx.error(f"{key}.{required}", "missing (required for a depth image)")
+    intrinsics = ctx.vector(item["intrinsics"], f"{key}.intrinsics", 4)
+    for i in (0, 1):
+        if intrinsics[i] <= 0:
+            raise ctx.error(f"{key}.intrinsics[{i}]", f"focal length must be > 0 (pixels), got "
+                            f"{intrinsics[i]!r}")
+    position, quat = _sensor_pose(ctx, item, key)
+    max_range = ctx.number(item["max_range"], f"{key}.max_range", positive=True) \
+        if "max_range" in item else math.inf
+    margin = ctx.number(item.get("self_filter_margin", SELF_FILTER_MARGIN),
+                        f"{key}.self_filter_margin")
+    if margin < 0:
+        raise ctx.error(f"{key}.self_filter_margin", f"must be >= 0 (m), got {margin!r}")
+    stride = item.get("stride", 1)
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ctx.error(f"{key}.stride", f"must be an integer >= 1, got {stride!r}")
+    radius = _point_radius(ctx, item, key)
+    path, depth = _sensor_file(ctx, item, key, sensors.read_depth)
+    robot, start = robot_at
+    try:
+        obstacle = Obstacle.depth_image(depth, intrinsics, (position, quat), max_range,
+                                        robot=robot, q=start, margin=margin, name=name,
+                                        point_radius=radius, stride=stride)
+    except InvalidParameter as exc:
+        raise ctx.error(f"{key}.file", f"{path}: {exc}") from exc
+    source = {"type": "depth", "file": str(path), "intrinsics": intrinsics.tolist(),
+              "position": position.tolist(), "quaternion_xyzw": quat.tolist(),
+              "self_filter_margin": margin, "stride": stride,
+              **({"max_range": max_range} if math.isfinite(max_range) else {})}
+    obstacle = dataclasses.replace(obstacle, source=source)
     _check(ctx, obstacle_problem(obstacle), key)
     return obstacle
 
@@ -453,7 +571,7 @@ def _problem(ctx: _Ctx, robot: Robot, item: Any, key: str, set_name: str) -> Sce
     name = ctx.string(item, "name", key)
     start = _configuration(ctx, robot, item.get("start"), f"{key}.start")
     goal = Goal(q=_configuration(ctx, robot, item.get("goal"), f"{key}.goal"))
-    obstacles = _obstacles(ctx, item.get("obstacles", []), f"{key}.obstacles")
+    obstacles = _obstacles(ctx, item.get("obstacles", []), f"{key}.obstacles", (robot, start))
     planner = _planner_table(ctx, item.get("planner", {}), f"{key}.planner")
     scene = Scene(name=name, robot=robot, start=start, goal=goal, obstacles=obstacles,
                   planner=planner, source=ctx.path, set_name=set_name)

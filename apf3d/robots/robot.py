@@ -251,6 +251,27 @@ class Robot:
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
         return np.array(data.oMf[self.end_effector_id].translation)
 
+    def link_capsules(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World capsules (ends a (S, 3), b (S, 3), radii (S,)) that contain the links at ``q``:
+        one per collision object, around its convex shape
+        (:func:`apf3d.geometry.shapes.bounding_capsule`, computed once per robot). The
+        self-filter of depth images removes the points inside them (plus a margin)."""
+        local = _LOCAL_CAPSULES.get(id(self))
+        if local is None or local[0] is not self:
+            rows = [(obj.parentJoint, obj.placement, shapes.bounding_capsule(shape))
+                    for obj, shape in zip(self.collision_model.geometryObjects,
+                                          self.distance_shapes, strict=True)]
+            local = _LOCAL_CAPSULES[id(self)] = (self, rows)
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, np.asarray(q, dtype=float))
+        a, b, r = [], [], []
+        for joint, placement, (ca, cb, radius) in local[1]:
+            pose = data.oMi[joint] * placement
+            a.append(pose.act(np.asarray(ca, dtype=float)))
+            b.append(pose.act(np.asarray(cb, dtype=float)))
+            r.append(radius)
+        return np.array(a).reshape(-1, 3), np.array(b).reshape(-1, 3), np.array(r)
+
     def check_configuration(self, q: object, what: str = "q") -> np.ndarray:
         """Return ``q`` as a float array after checking its length, finiteness and limits.
 
@@ -289,6 +310,10 @@ class Robot:
         """``"joint NAME = VALUE is outside its limits [LOWER, UPPER]"`` for joint ``j``."""
         return (f"joint {self.joint_names[j]} = {value:.6g} is outside its limits "
                 f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}]")
+
+
+#: Local bounding capsules of :meth:`Robot.link_capsules`, by robot id (the robot kept with them).
+_LOCAL_CAPSULES: dict[int, tuple[Robot, list]] = {}
 
 
 # ---------------------------------------------------------------------- example-robot-data
