@@ -167,8 +167,10 @@ class DistanceGeometry:
         clouds: indices of the point-cloud obstacles (their pairs go through
             :func:`_cloud_nearest`, never coal or the pair GJK; their broad-phase bound is the
             cloud's box grown by the point radius).
-        robot_boxes: (S, 6) each robot shape's local AABB (lower xyz, upper xyz), the cheap
-            lower bound of the cloud kernel.
+        robot_dops: (S, D, 4) a discrete-orientation polytope around each robot shape, in the
+            shape's frame: D planes ``n . x <= h`` (unit normal 0:3, offset 3) on the 26
+            directions of the cube's faces, edges and corners and the 6 of the shape's
+            principal axes (:func:`_local_dops`). The cloud kernel's tight lower bound.
     """
 
     robot: Robot
@@ -188,7 +190,7 @@ class DistanceGeometry:
     support: np.ndarray
     moving: tuple[int, ...]
     clouds: tuple[int, ...] = ()
-    robot_boxes: np.ndarray | None = None
+    robot_dops: np.ndarray | None = None
 
     @classmethod
     def build(cls, robot: Robot, obstacles: tuple[Obstacle, ...] | list[Obstacle],
@@ -221,7 +223,7 @@ class DistanceGeometry:
             gjk_tables=gjk.pack([rob_table, gjk.shape_table(list(obs_shapes))]),
             support=support_mask(robot.model),
             moving=tuple(k for k, o in enumerate(obstacles) if o.is_moving),
-            clouds=clouds, robot_boxes=_local_boxes(rob_shapes) if clouds else None)
+            clouds=clouds, robot_dops=_local_dops(rob_shapes) if clouds else None)
 
     @property
     def n_env(self) -> int:
@@ -286,13 +288,30 @@ def _cloud_box(cloud: PointCloud) -> coal.CollisionGeometry:
     return make_shape("box", half_extents=np.maximum(halves, 1e-6))
 
 
-def _local_boxes(shapes: tuple[coal.CollisionGeometry, ...]) -> np.ndarray:
-    """(S, 6) local AABBs (lower, upper) of the robot shapes."""
-    out = np.zeros((len(shapes), 6))
+def _local_dops(shapes: tuple[coal.CollisionGeometry, ...]) -> np.ndarray:
+    """(S, 32, 4) the planes of :attr:`DistanceGeometry.robot_dops`: each direction's support
+    over the shape's vertices (a hull's points; a primitive's AABB corners), so the polytope
+    contains the shape."""
+    base = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -1, 0], [1, 0, 1],
+                     [1, 0, -1], [0, 1, 1], [0, 1, -1], [1, 1, 1], [1, 1, -1], [1, -1, 1],
+                     [-1, 1, 1]], dtype=float)
+    base /= np.linalg.norm(base, axis=1)[:, None]
+    out = np.zeros((len(shapes), 32, 4))
     for k, shape in enumerate(shapes):
-        shape.computeLocalAABB()
-        out[k, :3] = np.asarray(shape.aabb_local.min_, dtype=float)
-        out[k, 3:] = np.asarray(shape.aabb_local.max_, dtype=float)
+        if isinstance(shape, coal.Convex) and shape.num_points >= 1:
+            pts = np.asarray(shape.points(), dtype=float).reshape(-1, 3)
+        else:
+            shape.computeLocalAABB()
+            lo = np.asarray(shape.aabb_local.min_, dtype=float)
+            hi = np.asarray(shape.aabb_local.max_, dtype=float)
+            pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        axes = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)[2] \
+            if len(pts) >= 3 else np.eye(3)
+        dirs = np.concatenate([base, -base, axes, -axes])
+        out[k, :, 0:3] = dirs
+        support = (pts @ dirs.T).max(axis=0)
+        out[k, :, 3] = support + 1e-9 * (1.0 + np.abs(support))  # against rounding
     return out
 
 
@@ -468,11 +487,12 @@ class DistanceQuery:
                 caps[:, c:c + 3] = world_points(homog, joints[shapes],
                                                 np.ascontiguousarray(rob[shapes, cols_r]))
             caps[:, 6] = rob[shapes, 10]
-            pts, _, boxes, offsets, leaf = self._clouds[o].tree
+            cloud = self._clouds[o]
+            pts, _, boxes, offsets, leaf = cloud.tree
             dist, p1, p2, normal = _cloud_nearest(
-                pts, boxes, offsets, leaf, self._clouds[o].point_radius, shapes, caps,
-                world_rot, world_trans, self.geometry.robot_boxes, table, verts, graph,
-                float(cutoff))
+                pts, boxes, offsets, leaf, cloud.point_radius, shapes, caps, world_rot,
+                world_trans, self.geometry.robot_dops, table, verts, graph,
+                np.full(len(shapes), float(cutoff)))
             hit = np.isfinite(dist)
             if not hit.all():
                 lower = min(lower, float(cutoff))
@@ -760,16 +780,41 @@ def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_li
 
 
 @njit(cache=True)
-def _box_gap(box, rot, trans, p):  # pragma: no cover - compiled
-    """Distance (m) from world point ``p`` to the local AABB ``box`` (lower, upper) of a shape
-    placed at (rot, trans): a lower bound of the distance to the shape."""
-    g2 = 0.0
-    for k in range(3):  # local coordinate k = column k of rot . (p - trans)
-        c = (rot[0, k] * (p[0] - trans[0]) + rot[1, k] * (p[1] - trans[1])
-             + rot[2, k] * (p[2] - trans[2]))
-        g = max(box[k] - c, c - box[3 + k], 0.0)
-        g2 += g * g
-    return np.sqrt(g2) * (1.0 - 1e-9) - 1e-12
+def _place_dop(local, rot, trans, out):  # pragma: no cover - compiled
+    """The world planes (``out`` (D, 4)) of a robot shape's polytope ``local`` (D, 4) placed at
+    (rot, trans): ``(R n) . x <= h + (R n) . t``."""
+    for i in range(local.shape[0]):
+        for r in range(3):
+            out[i, r] = rot[r, 0] * local[i, 0] + rot[r, 1] * local[i, 1] + rot[r, 2] * local[i, 2]
+        out[i, 3] = local[i, 3] + out[i, 0] * trans[0] + out[i, 1] * trans[1] + out[i, 2] * trans[2]
+
+
+@njit(cache=True)
+def _point_dop_gap(p, planes):  # pragma: no cover - compiled
+    """The largest plane distance of ``p`` to the polytope: > 0 outside, a lower bound of the
+    distance to the shape inside it (<= 0: no bound)."""
+    best = -np.inf
+    for i in range(planes.shape[0]):
+        g = planes[i, 0] * p[0] + planes[i, 1] * p[1] + planes[i, 2] * p[2] - planes[i, 3]
+        if g > best:
+            best = g
+    return best * (1.0 - 1e-9) - 1e-12
+
+
+@njit(cache=True)
+def _node_dop_gap(box, planes):  # pragma: no cover - compiled
+    """A lower bound (m) of the distance between a tree node's box (lower xyz, upper xyz) and
+    the polytope when > 0: the largest plane distance of the box's nearest corner."""
+    cx, cy, cz = 0.5 * (box[0] + box[3]), 0.5 * (box[1] + box[4]), 0.5 * (box[2] + box[5])
+    hx, hy, hz = 0.5 * (box[3] - box[0]), 0.5 * (box[4] - box[1]), 0.5 * (box[5] - box[2])
+    best = -np.inf
+    for i in range(planes.shape[0]):
+        nx, ny, nz = planes[i, 0], planes[i, 1], planes[i, 2]
+        g = (nx * cx + ny * cy + nz * cz - abs(nx) * hx - abs(ny) * hy - abs(nz) * hz
+             - planes[i, 3])
+        if g > best:
+            best = g
+    return best * (1.0 - 1e-9) - 1e-12
 
 
 @njit(cache=True)
@@ -799,17 +844,21 @@ def _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges, point_row
 
 
 @njit(cache=True)
-def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, aabbs, table,
-                   verts, graph, cutoff):  # pragma: no cover - compiled
-    """Per robot shape ``shapes[k]``: the cloud point whose ball is nearest to the shape, if
-    within ``cutoff`` (m): (distance (K,), inf where none; point on the shape (K, 3); point on
-    the ball (K, 3); unit normal from the ball to the shape (K, 3)).
+def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, dops, table,
+                   verts, graph, ceiling):  # pragma: no cover - compiled
+    """Per robot shape ``shapes[k]``: the cloud point whose ball is nearest to the shape among
+    the points whose capsule distance is at most ``ceiling[k]`` (m), and min(its distance,
+    ``ceiling[k]``): a lower bound of the shape's distance to the cloud, exact when the
+    nearest point's capsule distance is within the ceiling. Returns (distance (K,), inf where
+    no point is under the ceiling; point on the shape (K, 3); point on the ball (K, 3); unit
+    normal from the ball to the shape (K, 3)).
 
     Branch and bound on the cloud's tree (:class:`~apf3d.geometry.pointcloud.PointCloud`)
     with the shape's bounding capsule ``caps[k]`` (world ends 0:3, 3:6, radius 6) as the bound:
-    a node is pruned when its box is farther from the capsule than the best exact distance so
-    far; a point is refined only when its capsule distance and its distance to the shape's
-    box (``aabbs``) are both below the best; the refinement is the exact ball-to-shape
+    a node is pruned when its box is farther from the capsule, or from the shape's polytope
+    (``dops``, :attr:`DistanceGeometry.robot_dops`), than the best exact distance so far; a
+    point is refined only when its capsule distance and its polytope bound are both below the
+    best; the refinement is the exact ball-to-shape
     distance by GJK (:func:`_point_to_shape`, stopped as soon as it proves a point farther
     than the best). A core within gjk.CONTACT of the shape or inside it (penetration) gets its
     capsule distance (a lower bound: the capsule contains the shape) and the normal from the
@@ -834,10 +883,12 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, a
     stack_lev = np.empty(64 * levels + 2, np.int64)
     stack_idx = np.empty(64 * levels + 2, np.int64)
     slo, shi = np.empty(3), np.empty(3)
+    planes = np.empty((dops.shape[1], 4))
     for k in range(n_k):
         s = shapes[k]
+        _place_dop(dops[s], rot[s], trans[s], planes)
         reach = caps[k, 6] + pr
-        best = cutoff
+        best = ceiling[k]
         found = False
         ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
         ux, uy, uz = caps[k, 3] - ax, caps[k, 4] - ay, caps[k, 5] - az
@@ -853,8 +904,11 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, a
             limit = best + reach
             if limit < 0.0:
                 break
-            if box_segment_bound2(boxes[offsets[lev] + j], ax, ay, az, ux, uy, uz, uu, slo,
-                                  shi) > limit * limit:
+            node = boxes[offsets[lev] + j]
+            if box_segment_bound2(node, ax, ay, az, ux, uy, uz, uu, slo, shi) > limit * limit:
+                continue
+            gap = _node_dop_gap(node, planes)
+            if gap > 0.0 and gap - pr > best:  # apart from the box: a lower bound
                 continue
             if lev == 0:
                 for i in range(j * leaf, min((j + 1) * leaf, n)):
@@ -864,7 +918,7 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, a
                     if lower > best or (found and lower == best):
                         continue
                     p = points[i]
-                    gap = _box_gap(aabbs[s], rot[s], trans[s], p)
+                    gap = _point_dop_gap(p, planes)
                     if gap > 0.0 and gap - pr > best:  # outside the box: a lower bound
                         continue
                     if best < 0.0:  # a penetration is known: deeper ones by their capsule
