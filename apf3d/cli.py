@@ -67,6 +67,21 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--split", type=int, default=0,
                    help="also summarise problems with index < SPLIT (tuning) and >= SPLIT apart")
     b.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
+    b.add_argument("--verify-against", nargs="+", default=None, metavar="ORIGINAL",
+                   help="re-check every success against the original (primitive) obstacles of "
+                        "the same-named problem: one problem-set file per benched file, in the "
+                        "same order, or one directory holding files of the same names; a path "
+                        "that touches them is a false success")
+
+    c = sub.add_parser("cloudify", help="turn a problem set's obstacles into point clouds "
+                                        "sampled on their surfaces")
+    c.add_argument("problems", help="problem-set/1 JSON file")
+    c.add_argument("out_dir", help="folder of the new set (same file name) and its clouds/")
+    c.add_argument("--spacing", type=float, required=True, help="sample spacing (m)")
+    c.add_argument("--noise", type=float, default=0.0, help="Gaussian noise sigma (m)")
+    c.add_argument("--seed", type=int, default=0, help="noise seed")
+    c.add_argument("--keep", nargs="+", default=[], metavar="NAME_PREFIX",
+                   help="obstacles whose names start with a prefix stay primitives")
 
     bt = sub.add_parser("bench-trajectory",
                         help="APF + simplify + smooth against RRTConnect + shortcut: path "
@@ -83,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--obstacles", type=int, nargs="+", default=[10])
     f.add_argument("--samples", type=int, default=300)
     f.add_argument("--control-points", default="nearest", choices=["nearest", "paper"])
+    f.add_argument("--points", type=int, nargs="+", default=None, metavar="N",
+                   help="instead: ingest ms and the APF step among N cloud points on 10 random "
+                        "boxes, next to the step among 10 primitives")
     f.add_argument("--out", help="write PROFILE.json")
 
     m = sub.add_parser("import-mbm",
@@ -133,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers = {"plan": _plan, "bench": _bench, "bench-trajectory": _bench_trajectory,
                 "profile": _profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
-                "stress": _stress}
+                "stress": _stress, "cloudify": _cloudify}
     try:
         _check_arguments(args)
         _say_if_compiling(args)
@@ -356,8 +374,10 @@ def _bench(args: argparse.Namespace) -> int:
             raise InvalidParameter(f"unknown planner {p!r}; valid: {', '.join(bench.PLANNERS)}")
     options = _parse_sets(args.set)
     out: dict[str, Any] = {"planners": planners, "runs": {}}
+    verify = bench.pair_originals(args.files, args.verify_against)
     for planner in planners:
-        tasks = _select(bench.list_tasks(args.files, planner, options), args.limit, args.every)
+        tasks = _select(bench.list_tasks(args.files, planner, options, verify), args.limit,
+                        args.every)
         with bench.make_executor(args.workers) or contextlib.nullcontext() as ex:
             problems = bench.run_benchmark(tasks, ex, bench.progress_bar())
         summary = bench.summarize(problems, args.split)
@@ -405,6 +425,18 @@ def _bench_trajectory(args: argparse.Namespace) -> int:
 
 def _profile(args: argparse.Namespace) -> int:
     from apf3d.result import write_json_atomic
+
+    if args.points is not None:
+        from apf3d.exceptions import InvalidParameter
+        from apf3d.tools.cloud_profile import format_cloud_steps, profile_cloud_steps
+
+        if any(n < 1 for n in args.points):
+            raise InvalidParameter(f"--points must be >= 1, got {args.points}")
+        cloud_rows = profile_cloud_steps(args.robot, args.points, samples=args.samples)
+        print(format_cloud_steps(cloud_rows))
+        if args.out:
+            write_json_atomic(args.out, {"runs": cloud_rows})
+        return EXIT_OK
     from apf3d.tools.step_profile import format_profile, profile_step
 
     rows = [profile_step(args.robot, n, samples=args.samples, control_points=args.control_points)
@@ -412,6 +444,17 @@ def _profile(args: argparse.Namespace) -> int:
     print(format_profile(rows))
     if args.out:
         write_json_atomic(args.out, rows[0] if len(rows) == 1 else {"runs": rows})
+    return EXIT_OK
+
+
+def _cloudify(args: argparse.Namespace) -> int:
+    from apf3d.exceptions import InvalidParameter
+    from apf3d.tools.cloudify import cloudify
+
+    if not args.spacing > 0:
+        raise InvalidParameter(f"--spacing must be > 0 (m), got {args.spacing}")
+    path = cloudify(args.problems, args.out_dir, args.spacing, args.noise, args.keep, args.seed)
+    print(path)
     return EXIT_OK
 
 

@@ -3,12 +3,16 @@
 Problems run one per task, in this process or in any ``concurrent.futures.Executor`` (a
 ``ProcessPoolExecutor`` for ``--workers N``; a Dask or Ray executor spreads a large benchmark
 over a cluster). Every reported success is re-validated here with a fresh exact collision check
-at half the planner's validation resolution, so a false success cannot hide.
+at half the planner's validation resolution, so a false success cannot hide; with
+``--verify-against`` (a problem set whose obstacles are sensed clouds, against the primitives they
+were sampled from) also against the same-named original problem: a path that touches the
+original obstacles (or whose original cannot be found) is a false success.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -29,23 +33,79 @@ RECHECK_RESOLUTION = 0.005
 
 @dataclass(frozen=True)
 class Task:
-    """One problem to run: the file, the problem index and the planner options."""
+    """One problem to run: the file, the problem index, the planner options and the file of
+    the original problems a success is re-checked against (``--verify-against``)."""
 
     file: str
     index: int
     planner: str
     options: tuple[tuple[str, Any], ...] = ()
+    verify: str | None = None
 
 
 def list_tasks(files: Sequence[str | Path], planner: str = "apf",
-               options: dict[str, Any] | None = None) -> list[Task]:
-    """One task per problem of every file (problem-set/1 JSON or TOML scene)."""
+               options: dict[str, Any] | None = None,
+               verify: Sequence[str | None] | None = None) -> list[Task]:
+    """One task per problem of every file (problem-set/1 JSON or TOML scene); ``verify``: the
+    original set of each file (:func:`pair_originals`), or None."""
     tasks = []
     opts = tuple(sorted((options or {}).items()))
-    for f in files:
+    for k, f in enumerate(files):
         n = _count_problems(Path(f))
-        tasks += [Task(str(f), i, planner, opts) for i in range(n)]
+        original = None if verify is None else verify[k]
+        tasks += [Task(str(f), i, planner, opts, original) for i in range(n)]
     return tasks
+
+
+def pair_originals(files: Sequence[str | Path], originals: Sequence[str | Path] | None
+                   ) -> list[str | None] | None:
+    """The original problem set of each benched file: one file per benched file, in order, or
+    one directory holding files of the benched files' names.
+
+    Raises:
+        Apf3dError: the counts differ, or a file is missing.
+    """
+    if not originals:
+        return None
+    if len(originals) == 1 and Path(originals[0]).is_dir():
+        paired = [Path(originals[0]) / Path(f).name for f in files]
+    elif len(originals) == len(files):
+        paired = [Path(o) for o in originals]
+    else:
+        raise Apf3dError(f"--verify-against: give one original per benched file ({len(files)}) "
+                         f"or one directory, got {len(originals)}")
+    for p in paired:
+        if not p.is_file():
+            raise Apf3dError(f"--verify-against: {p}: no such file")
+    return [str(p) for p in paired]
+
+
+@functools.lru_cache(maxsize=32)
+def _problem_index(path: str) -> dict[str, int]:
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text())
+        return {str(p.get("name")): i for i, p in enumerate(data["problems"])}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise Apf3dError(f"{path}: cannot read problem set: {exc}") from exc
+
+
+def verify_original(original: str, scene: Any, result: Any) -> bool | None:
+    """Whether ``result``'s path is free against the same-named problem of ``original`` (its
+    exact obstacles, at :data:`RECHECK_RESOLUTION`); None when ``original`` has no such
+    problem or it cannot be loaded."""
+    from apf3d.collision.validate import validate_path
+    from apf3d.problems.loading import load_problem_entry
+
+    index = _problem_index(original).get(scene.name)
+    if index is None:
+        return None
+    try:
+        truth = load_problem_entry(original, index)
+    except Apf3dError:
+        return None
+    return validate_path(truth.robot, truth, result.path, RECHECK_RESOLUTION, t=result.t).valid
 
 
 def _count_problems(path: Path) -> int:
@@ -74,14 +134,19 @@ def run_task(task: Task) -> dict[str, Any]:
                 "index": task.index, "status": "INVALID", "success": False, "error": str(exc),
                 "planning_time_s": None, "iterations": 0, "path": []}
     false_success = False
+    verified: bool | None = None
     if result.success:
         recheck = validate_path(scene.robot, scene, result.path, RECHECK_RESOLUTION,
                                 t=result.t)
         false_success = not recheck.valid
+        if task.verify is not None:
+            verified = verify_original(task.verify, scene, result)
+            false_success = false_success or verified is not True
     return {
         "set": scene.set_name or Path(task.file).stem, "name": scene.name, "index": task.index,
         "status": result.status.value, "success": bool(result.success),
         "false_success": false_success,
+        "verified_against_original": verified,
         "collision": str(result.validation.collision) if result.validation.collision else None,
         "planning_time_s": result.planning_time_s, "iterations": result.iterations,
         "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,

@@ -1,5 +1,10 @@
 """Measuring point-cloud obstacles: ingest and capsule-query times, and the structures tried.
 
+:func:`profile_cloud_steps` (``apf3d profile --robot R --points N ...``) times what the planner
+pays: ingest (a PLY file or an array to a ready-to-query obstacle, ms) and one full APF step
+(kinematics, broad phase, the cloud's exact nearest points, fields and update) among N points
+on 10 random boxes, next to one step among 10 primitive obstacles measured in the same run.
+
 :func:`profile_cloud` times :class:`apf3d.geometry.pointcloud.PointCloud` on the Panda: N points
 on the surfaces of 10 random boxes in front of the robot, ingest (array -> ready to query) and
 the nearest-point query of the Panda's link capsules at random configurations, next to one APF
@@ -120,6 +125,76 @@ def profile_cloud(n_points_list: list[int] | tuple[int, ...] = (10_000, 100_000,
             "ratio_near": (step + near_us) / step,
         })
     return rows
+
+
+def profile_cloud_steps(robot_name: str = "panda",
+                        n_points_list: list[int] | tuple[int, ...] = (10_000, 100_000, 300_000),
+                        seed: int = 0, samples: int = 200, repeats: int = 3
+                        ) -> list[dict[str, Any]]:
+    """Per N: ingest ms (array -> obstacle with its tree; and a PLY file -> the same), median and
+    p95 us of one APF step among the cloud (:func:`box_surface_points`, seeded) at ``samples``
+    random configurations, and the median step among 10 primitive spheres
+    (:func:`apf3d.tools.step_profile.profile_step`, same run) with the ratio."""
+    import tempfile
+    from pathlib import Path
+
+    from apf3d.geometry.obstacle import Obstacle
+    from apf3d.planning.apf import PlannerOptions, PotentialField
+    from apf3d.problems.scene import Goal
+    from apf3d.problems.sensors import read_points, write_points
+    from apf3d.robots.robot import Robot
+    from apf3d.tools.step_profile import profile_step
+
+    robot = Robot.from_example(robot_name)
+    rng = np.random.default_rng(seed + 1)
+    qs = rng.uniform(robot.lower, robot.upper, size=(samples, robot.nq))
+    goal = Goal(q=np.clip(robot.q0, robot.lower, robot.upper))
+    primitive = profile_step(robot_name, 10, samples=samples, repeats=repeats)["median_step_us"]
+    rows = []
+    for n in n_points_list:
+        pts = box_surface_points(int(n), seed)
+        _ = Obstacle.point_cloud(pts[:100]).cloud  # load the compiled kernels before timing
+        ingest = _best_of(lambda pts=pts: Obstacle.point_cloud(pts).cloud, repeats)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "cloud.ply"
+            write_points(path, pts)
+            ingest_file = _best_of(
+                lambda path=path: Obstacle.point_cloud(read_points(path)).cloud, repeats)
+        field = PotentialField(robot, [Obstacle.point_cloud(pts)], goal, PlannerOptions())
+        steps = np.array([_step_us(field, q, repeats) for q in qs])
+        median = float(np.median(steps))
+        rows.append({"robot": robot_name, "points": int(n), "ingest_ms": 1e3 * ingest,
+                     "ingest_file_ms": 1e3 * ingest_file, "median_step_us": median,
+                     "p95_step_us": float(np.percentile(steps, 95)),
+                     "step_10_primitives_us": primitive, "ratio": median / primitive})
+    return rows
+
+
+def _step_us(field: Any, q: np.ndarray, repeats: int) -> float:
+    """The least of ``repeats`` times (us) of one APF step (evaluate + step) at ``q``."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, _ = field.evaluate(q)
+        field.step(q, state)
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best
+
+
+def format_cloud_steps(rows: list[dict[str, Any]]) -> str:
+    """A table of :func:`profile_cloud_steps` rows."""
+    head = (f"{'robot':<7} {'points':>8} {'ingest ms':>10} {'file ms':>8} {'step us':>8} "
+            f"{'p95 us':>8} {'10 prim us':>10} {'ratio':>6}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['robot']:<7} {r['points']:>8} {r['ingest_ms']:>10.2f} "
+                     f"{r['ingest_file_ms']:>8.2f} {r['median_step_us']:>8.1f} "
+                     f"{r['p95_step_us']:>8.1f} {r['step_10_primitives_us']:>10.1f} "
+                     f"{r['ratio']:>6.2f}")
+    lines.append("ingest: array -> obstacle ready to query (file ms: PLY read included); step: "
+                 "one full APF step at random configurations (median, p95) among the cloud, "
+                 "and among 10 primitive spheres in the same run; ratio = median / primitive")
+    return "\n".join(lines)
 
 
 def format_cloud_profile(rows: list[dict[str, Any]]) -> str:

@@ -5,7 +5,10 @@ Every obstacle of every problem is sampled on its surface on a grid of about ``s
 ``np.random.default_rng([seed, k])``), and written as one cloud file per problem (PLY, binary
 little-endian float32). The new problem set names the same robot, starts and goals, and replaces
 the sampled obstacles by one ``pointcloud`` obstacle; obstacles whose names start with a
-``--keep`` prefix stay primitives (a known table, say). ``apf3d bench NEW.json --verify-against
+``--keep`` prefix stay primitives (a known table, say). Each cloud's ``point_radius`` covers the
+sampling gaps and the noise: :func:`covering_radius` (every surface point lies within
+``spacing / sqrt(2)`` of a sample, and the noise moves a sample along the surface normal by
+less than 3 sigma in 99.7 % of draws). ``apf3d bench NEW.json --verify-against
 ORIGINAL.json`` then re-checks every success against the original primitives.
 """
 
@@ -25,6 +28,14 @@ from apf3d.problems.sensors import quaternion_matrix, write_points
 
 #: Folder of the cloud files, next to the new problem set.
 CLOUD_DIR = "clouds"
+
+
+def covering_radius(spacing: float, noise: float) -> float:
+    """Point radius (m) of a cloud sampled every ``spacing`` m with Gaussian ``noise`` (m):
+    ``spacing / sqrt(2) + 3 noise`` (the largest gap of a square cell's centre to its corners,
+    and three sigmas of the noise across the surface). Not a hard bound (the noise is
+    Gaussian): ``apf3d bench --verify-against`` checks the paths against the primitives."""
+    return spacing / math.sqrt(2.0) + 3.0 * noise
 
 
 def obstacle_points(obstacle: Mapping[str, Any], spacing: float, base: Path) -> np.ndarray:
@@ -106,7 +117,8 @@ def cloudify(problem_set: str | Path, out_dir: str | Path, spacing: float, noise
         if len(cloud):
             name = f"{CLOUD_DIR}/{problem.get('name', k)}.ply"
             write_points(out / name, cloud)
-            new["obstacles"].append({"name": "cloud", "type": "pointcloud", "file": name})
+            new["obstacles"].append({"name": "cloud", "type": "pointcloud", "file": name,
+                                     "point_radius": covering_radius(spacing, noise)})
         problems.append(new)
     result = dict(data, problems=problems,
                   source=f"{data.get('source', src.name)}; cloudify spacing {spacing} m, "
