@@ -453,54 +453,48 @@ class DistanceQuery:
     def _nearest(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
                  world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:
         """The nearest points of the candidate pairs ``idx`` (the fields of
-        :class:`BroadPhase`): the cloud pairs through :func:`_cloud_nearest`, the others
+        :class:`BroadPhase`): the cloud pairs through :func:`_cloud_pairs`, the others
         through :meth:`_nearest_solid`; robot-obstacle contacts (solid, then clouds) first."""
         if not self._clouds:
             return self._nearest_solid(idx, n_env, lower, used, world_rot, world_trans)
         mask = self._is_cloud[idx[1, :n_env]]
-        if not mask.any():
+        n_cloud = int(np.count_nonzero(mask))
+        if n_cloud == 0:
             return self._nearest_solid(idx, n_env, lower, used, world_rot, world_trans)
-        keep = np.concatenate([~mask, np.ones(idx.shape[1] - n_env, dtype=bool)])
-        solid = self._nearest_solid(idx[:, keep], n_env - int(mask.sum()), lower, used,
-                                    world_rot, world_trans)
         cloud, cloud_lower = self._cloud_contacts(idx[:, :n_env][:, mask], world_rot,
                                                   world_trans, self._env_limit)
+        if n_cloud == idx.shape[1]:
+            return cloud._replace(lower_bound=min(lower, cloud_lower))
+        keep = np.ones(idx.shape[1], dtype=bool)
+        keep[:n_env] = ~mask
+        solid = self._nearest_solid(idx[:, keep], n_env - n_cloud, lower, used, world_rot,
+                                    world_trans)
         n_solid = int(np.count_nonzero(~solid.is_self))
-        parts = [Contacts(*(f[:n_solid] for f in solid[:8]), 0.0), cloud,
-                 Contacts(*(f[n_solid:] for f in solid[:8]), 0.0)]
-        return Contacts(*(np.concatenate([c[i] for c in parts]) for i in range(8)),
-                        lower_bound=min(solid.lower_bound, cloud_lower))
+        fields = _splice(n_solid, *solid[:8], *cloud[:8])
+        return Contacts(*fields, lower_bound=min(solid.lower_bound, cloud_lower))
 
     def _cloud_contacts(self, idx: np.ndarray, world_rot: np.ndarray, world_trans: np.ndarray,
                         cutoff: float) -> tuple[Contacts, float]:
         """The contacts of the robot-cloud pairs ``idx`` (3, K) within ``cutoff`` (m), and the
         lower bound of the pairs without one (``cutoff``; inf if every pair has one)."""
-        out = []
-        lower = np.inf
-        homog, rob, joints = self.homogeneous, self._rob, self._rob_joint
+        parts = []
+        miss = False
         table, verts, graph = self._gjk
-        for o in np.unique(idx[1]).tolist():
-            cols = np.flatnonzero(idx[1] == o)
-            shapes = np.ascontiguousarray(idx[0, cols])
-            caps = np.empty((len(shapes), 7))
-            for c, cols_r in ((0, slice(4, 7)), (3, slice(7, 10))):
-                caps[:, c:c + 3] = world_points(homog, joints[shapes],
-                                                np.ascontiguousarray(rob[shapes, cols_r]))
-            caps[:, 6] = rob[shapes, 10]
+        clouds = np.unique(idx[1]).tolist() if len(self._clouds) > 1 else [int(idx[1, 0])]
+        for o in clouds:
+            sub = idx if len(clouds) == 1 else np.ascontiguousarray(idx[:, idx[1] == o])
             cloud = self._clouds[o]
             pts, _, boxes, offsets, leaf = cloud.tree
-            dist, p1, p2, normal = _cloud_nearest(
-                pts, boxes, offsets, leaf, cloud.point_radius, shapes, caps, world_rot,
-                world_trans, self.geometry.robot_dops, table, verts, graph,
-                np.full(len(shapes), float(cutoff)))
-            hit = np.isfinite(dist)
-            if not hit.all():
-                lower = min(lower, float(cutoff))
-            s = shapes[hit]
-            out.append(Contacts(dist[hit], p1[hit], p2[hit], normal[hit], joints[s],
-                                np.zeros(len(s), np.int64), idx[2, cols][hit],
-                                np.zeros(len(s), dtype=bool), np.inf))
-        return Contacts(*(np.concatenate([c[i] for c in out]) for i in range(8)),
+            *fields, missed = _cloud_pairs(
+                self.homogeneous, self._rob, self._rob_joint, np.ascontiguousarray(sub), pts,
+                boxes, offsets, leaf, cloud.point_radius, world_rot, world_trans,
+                self.geometry.robot_dops, table, verts, graph, float(cutoff))
+            miss = miss or missed
+            parts.append(Contacts(*fields, np.inf))
+        lower = float(cutoff) if miss else np.inf
+        if len(parts) == 1:
+            return parts[0]._replace(lower_bound=lower), lower
+        return Contacts(*(np.concatenate([c[i] for c in parts]) for i in range(8)),
                         lower_bound=lower), lower
 
     def _nearest_solid(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
@@ -818,6 +812,20 @@ def _node_dop_gap(box, planes):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _node_bound(node, ax, ay, az, ux, uy, uz, uu, slo, shi, reach, planes, pr
+                ):  # pragma: no cover - compiled
+    """A lower bound (m) of the signed distance between a point ball in the tree node ``node``
+    and a robot shape: the larger of the node's distance to the shape's capsule (segment
+    ``a + t u`` grown by ``reach`` = capsule radius + point radius) and, when positive, to
+    its polytope (``planes``) minus the point radius."""
+    cap = np.sqrt(box_segment_bound2(node, ax, ay, az, ux, uy, uz, uu, slo, shi)) - reach
+    gap = _node_dop_gap(node, planes)
+    if gap > 0.0 and gap - pr > cap:
+        return gap - pr
+    return cap
+
+
+@njit(cache=True)
 def _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges, point_row, eye, q1, q2,
                     guess, work, sel, out1, out2, normal, best):  # pragma: no cover - compiled
     """The ball (centre ``p``, radius ``pr``) against robot shape ``s``: its signed distance,
@@ -841,6 +849,64 @@ def _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges, point_row
         out2[r] = q2[r] - pr * u
         normal[r] = -u
     return d - ra - pr
+
+
+@njit(cache=True)
+def _cloud_pairs(homogeneous, rob, rob_joint, idx, points, boxes, offsets, leaf, pr, rot,
+                 trans, dops, table, verts, graph, cutoff):  # pragma: no cover - compiled
+    """The contacts of the robot-cloud pairs ``idx`` (3, K: robot shape, cloud, pair index) of
+    one cloud within ``cutoff``: (distance, robot point, cloud point, normal, joint, other
+    joint (0), pair, robot-robot flag (False)) of the pairs with a hit (:func:`_cloud_nearest`),
+    and whether some pair had none."""
+    n_k = idx.shape[1]
+    shapes = idx[0].copy()
+    caps = np.empty((n_k, 7))
+    for k in range(n_k):
+        s = shapes[k]
+        h = homogeneous[rob_joint[s]]
+        for r in range(3):
+            caps[k, r] = h[r, 0] * rob[s, 4] + h[r, 1] * rob[s, 5] + h[r, 2] * rob[s, 6] + h[r, 3]
+            caps[k, 3 + r] = (h[r, 0] * rob[s, 7] + h[r, 1] * rob[s, 8] + h[r, 2] * rob[s, 9]
+                              + h[r, 3])
+        caps[k, 6] = rob[s, 10]
+    dist, p1, p2, normal = _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot,
+                                          trans, dops, table, verts, graph,
+                                          np.full(n_k, cutoff))
+    hit = np.flatnonzero(np.isfinite(dist))
+    m = hit.shape[0]
+    joint = np.empty(m, np.int64)
+    pair = np.empty(m, np.int64)
+    for i in range(m):
+        joint[i] = rob_joint[shapes[hit[i]]]
+        pair[i] = idx[2, hit[i]]
+    return (dist[hit], p1[hit], p2[hit], normal[hit], joint, np.zeros(m, np.int64), pair,
+            np.zeros(m, np.bool_), m < n_k)
+
+
+@njit(cache=True)
+def _splice(n_first, d1, p1, o1, v1, j1, oj1, pr1, s1, d2, p2, o2, v2, j2, oj2, pr2, s2
+            ):  # pragma: no cover - compiled
+    """The contact fields of ``1[:n_first]``, then ``2``, then ``1[n_first:]`` (robot-obstacle
+    contacts first, the robot-robot ones last)."""
+    a, b = n_first, d2.shape[0]
+    n = d1.shape[0] + b
+    d, p, o, v = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    j, oj, pr = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    s = np.empty(n, np.bool_)
+    for i in range(n):
+        if i < a:
+            src, k = 1, i
+        elif i < a + b:
+            src, k = 2, i - a
+        else:
+            src, k = 1, i - b
+        if src == 1:
+            d[i], j[i], oj[i], pr[i], s[i] = d1[k], j1[k], oj1[k], pr1[k], s1[k]
+            p[i], o[i], v[i] = p1[k], o1[k], v1[k]
+        else:
+            d[i], j[i], oj[i], pr[i], s[i] = d2[k], j2[k], oj2[k], pr2[k], s2[k]
+            p[i], o[i], v[i] = p2[k], o2[k], v2[k]
+    return d, p, o, v, j, oj, pr, s
 
 
 @njit(cache=True)
@@ -882,6 +948,7 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, d
     eye = np.eye(3)
     stack_lev = np.empty(64 * levels + 2, np.int64)
     stack_idx = np.empty(64 * levels + 2, np.int64)
+    stack_lb = np.empty(64 * levels + 2)
     slo, shi = np.empty(3), np.empty(3)
     planes = np.empty((dops.shape[1], 4))
     for k in range(n_k):
@@ -897,18 +964,13 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, d
             slo[c] = min(caps[k, c], caps[k, 3 + c])
             shi[c] = max(caps[k, c], caps[k, 3 + c])
         stack_lev[0], stack_idx[0] = levels - 1, 0
+        stack_lb[0] = _node_bound(boxes[offsets[levels - 1]], ax, ay, az, ux, uy, uz, uu, slo,
+                                  shi, reach, planes, pr)
         sp = 1
         while sp > 0:
             sp -= 1
             lev, j = stack_lev[sp], stack_idx[sp]
-            limit = best + reach
-            if limit < 0.0:
-                break
-            node = boxes[offsets[lev] + j]
-            if box_segment_bound2(node, ax, ay, az, ux, uy, uz, uu, slo, shi) > limit * limit:
-                continue
-            gap = _node_dop_gap(node, planes)
-            if gap > 0.0 and gap - pr > best:  # apart from the box: a lower bound
+            if stack_lb[sp] > best:
                 continue
             if lev == 0:
                 for i in range(j * leaf, min((j + 1) * leaf, n)):
@@ -945,20 +1007,24 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, d
                         for r in range(3):
                             p1[k, r], p2[k, r], normal[k, r] = w1[r], w2[r], wn[r]
                 continue
-            size_below = offsets[lev] - offsets[lev - 1]
+            below = offsets[lev - 1]
             c0 = 2 * j
-            if c0 + 1 < size_below:
+            lb0 = _node_bound(boxes[below + c0], ax, ay, az, ux, uy, uz, uu, slo, shi, reach,
+                              planes, pr)
+            if c0 + 1 < offsets[lev] - below:
+                lb1 = _node_bound(boxes[below + c0 + 1], ax, ay, az, ux, uy, uz, uu, slo, shi,
+                                  reach, planes, pr)
                 # the farther child first on the stack, so that the nearer is searched first
-                lb0 = box_segment_bound2(boxes[offsets[lev - 1] + c0], ax, ay, az, ux, uy, uz,
-                                         uu, slo, shi)
-                lb1 = box_segment_bound2(boxes[offsets[lev - 1] + c0 + 1], ax, ay, az, ux, uy,
-                                         uz, uu, slo, shi)
-                first, second = (c0 + 1, c0) if lb0 <= lb1 else (c0, c0 + 1)
-                stack_lev[sp], stack_idx[sp] = lev - 1, first
-                stack_lev[sp + 1], stack_idx[sp + 1] = lev - 1, second
-                sp += 2
-            else:
-                stack_lev[sp], stack_idx[sp] = lev - 1, c0
+                far, near, lb_far, lb_near = (c0 + 1, c0, lb1, lb0) if lb0 <= lb1 else \
+                    (c0, c0 + 1, lb0, lb1)
+                if lb_far <= best:
+                    stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, far, lb_far
+                    sp += 1
+                if lb_near <= best:
+                    stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, near, lb_near
+                    sp += 1
+            elif lb0 <= best:
+                stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, c0, lb0
                 sp += 1
     return dist, p1, p2, normal
 
