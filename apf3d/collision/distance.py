@@ -471,7 +471,7 @@ class DistanceQuery:
                                     world_trans)
         n_solid = int(np.count_nonzero(~solid.is_self))
         fields = _splice(n_solid, *solid[:8], *cloud[:8])
-        return Contacts(*fields, lower_bound=min(solid.lower_bound, cloud_lower))
+        return Contacts(*fields, min(solid.lower_bound, cloud_lower))  # type: ignore[call-arg]
 
     def _cloud_contacts(self, idx: np.ndarray, world_rot: np.ndarray, world_trans: np.ndarray,
                         cutoff: float) -> tuple[Contacts, float]:
@@ -490,12 +490,12 @@ class DistanceQuery:
                 boxes, offsets, leaf, cloud.point_radius, world_rot, world_trans,
                 self.geometry.robot_dops, table, verts, graph, float(cutoff))
             miss = miss or missed
-            parts.append(Contacts(*fields, np.inf))
+            parts.append(Contacts(*fields, np.inf))  # type: ignore[call-arg]
         lower = float(cutoff) if miss else np.inf
         if len(parts) == 1:
             return parts[0]._replace(lower_bound=lower), lower
-        return Contacts(*(np.concatenate([c[i] for c in parts]) for i in range(8)),
-                        lower_bound=lower), lower
+        fields = [np.concatenate([c[i] for c in parts]) for i in range(8)]
+        return Contacts(*fields, lower), lower  # type: ignore[call-arg]
 
     def _nearest_solid(self, idx: np.ndarray, n_env: int, lower: float, used: np.ndarray,
                        world_rot: np.ndarray, world_trans: np.ndarray) -> Contacts:

@@ -7,10 +7,11 @@ import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import coal
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from apf3d.exceptions import InvalidParameter
@@ -100,8 +101,8 @@ class Obstacle:
     # ------------------------------------------------------------------ point clouds
     @classmethod
     def point_cloud(cls, points: np.ndarray, name: str = "cloud",
-                    point_radius: float = POINT_RADIUS, position: Sequence[float] | None = None,
-                    quaternion_xyzw: Sequence[float] | None = None) -> Obstacle:
+                    point_radius: float = POINT_RADIUS, position: npt.ArrayLike | None = None,
+                    quaternion_xyzw: npt.ArrayLike | None = None) -> Obstacle:
         """A ``pointcloud`` obstacle of ``points`` (m, (N, 3)) given in the sensor frame
         (``position``, ``quaternion_xyzw`` in the world; identity when None).
 
@@ -123,8 +124,8 @@ class Obstacle:
                    point_radius=radius)
 
     @classmethod
-    def depth_image(cls, depth: np.ndarray, intrinsics: Sequence[float],
-                    pose: tuple[Sequence[float], Sequence[float]], max_range: float = np.inf,
+    def depth_image(cls, depth: np.ndarray, intrinsics: npt.ArrayLike,
+                    pose: tuple[npt.ArrayLike, npt.ArrayLike], max_range: float = np.inf,
                     robot: _HasLinkCapsules | None = None, q: np.ndarray | None = None,
                     margin: float = SELF_FILTER_MARGIN, name: str = "depth",
                     point_radius: float = POINT_RADIUS, stride: int = 1) -> Obstacle:
@@ -143,7 +144,8 @@ class Obstacle:
             InvalidParameter: a bad image, intrinsics or pose; ``robot`` without ``q``; no
                 point left.
         """
-        pts = camera.depth_to_points(depth, intrinsics, pose, max_range, stride)
+        pts = camera.depth_to_points(depth, cast(Sequence[float], intrinsics), pose, max_range,
+                                     stride)
         if robot is not None:
             if q is None:
                 raise InvalidParameter("the self-filter needs q, the configuration of the "

@@ -11,6 +11,8 @@ points, fields, ``M = sum J^T F``): the bounded joint step is turned into a velo
 period and scaled down, as a whole, so that no joint exceeds its velocity limit (the direction is
 kept). Obstacles may move between calls: pass their current poses each step (the same obstacles,
 by name, as at construction), or a different set (the distance model is then rebuilt, slower).
+A point cloud (a camera) is passed anew each period as a new ``pointcloud`` obstacle of the same
+name: only its query structure is built (~5 ms per 100k points), never the robot's geometry.
 """
 
 from __future__ import annotations
@@ -67,8 +69,14 @@ class ReactiveController:
             self._obstacles = tuple(obstacles)
             self.field = PotentialField(self.robot, self._obstacles, self.goal, self.options)
             return
+        distance = self.field.distance
         for k, obs in enumerate(obstacles):
-            self.field.distance.place_obstacle(k, obs.placement)
+            if obs.is_cloud:
+                if obs is not self._obstacles[k]:
+                    distance.replace_cloud(k, obs)
+            else:
+                distance.place_obstacle(k, obs.placement)
+        self._obstacles = tuple(obstacles)
 
     def step(self, q: np.ndarray, obstacles: Sequence[Obstacle] | None = None) -> np.ndarray:
         """Joint velocity command (rad/s) at ``q`` among the obstacles as they are now."""
