@@ -25,6 +25,27 @@ phase, with coal only for the pairs the compiled one leaves:
    separation), pairs in contact or penetrating, unsupported shapes and unconverged runs
    through coal (EPA for the depth).
 
+Point clouds (``pointcloud`` obstacles, :class:`~apf3d.geometry.pointcloud.PointCloud`) never go
+to coal or the pair GJK. Their broad-phase bound is the cloud's box grown by the point radius;
+each robot shape that passes gets, in one compiled call (:func:`_cloud_pairs`), the cloud point
+whose ball is nearest to its convex shape, when within the influence distance: a
+branch-and-bound on the cloud's tree whose lower bounds are the larger of the distance to the
+shape's bounding capsule and to a 32-plane polytope around the shape (the cube's 26 directions
+and the shape's 3 principal axes, :attr:`DistanceGeometry.robot_dops`), nearer nodes first; a
+point whose bounds beat the best so far is refined by GJK (the ball's centre against the hull,
+stopped as soon as a lower bound exceeds the best; no warm start, so the result does not depend
+on earlier queries). Tolerance, the planner's clearance against the exact ball-to-link distance:
+
+* separated pairs (the point's centre farther than ``gjk.CONTACT`` = 10 um from the shape): the
+  exact distance from the ball to the link's convex shape, to GJK's tolerance (measured: at most
+  2e-16 m off the closed-form distance on 400 Panda link-cloud pairs; tested to 1e-9 m). For a
+  non-convex link mesh (the UR5's) the hull contains the mesh: the planner's distance is then
+  at most the distance to the mesh (conservative by the hull's excess);
+* touching or penetrating pairs: a lower bound, the point's depth in the bounding capsule
+  (never shallower than the exact depth), with the normal from the point to the capsule's axis;
+* links with no point within the influence distance: no contact; the lower bound of
+  :attr:`Contacts.lower_bound` is the influence distance.
+
 Gradients: for a pair (robot point ``p`` on joint ``j``, obstacle point ``o``) at distance ``D``,
 ``dD/dq = n^T J_p`` with ``n`` the unit vector from ``o`` to ``p`` and ``J_p`` the point Jacobian.
 :func:`point_rows` evaluates ``v^T J_p`` for many points at once from the world-frame joint

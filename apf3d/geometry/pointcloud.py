@@ -22,8 +22,10 @@ Tolerance between the two: a link's bounding capsule contains the link, so the c
 clearance is a lower bound of the exact point-to-link clearance: ``capsule distance <= exact
 distance`` always (conservative), and the gap is at most the capsule's excess over the link
 (measured on the Panda's hulls at 100 random configurations, 252 link-cloud pairs within
-0.1 m: median 15 mm, p95 72 mm, max 95 mm); the planner wants the exact one for its gradients
-near contact and can refine with :meth:`PointCloud.distance_to_shape`.
+0.1 m: median 15 mm, p95 72 mm, max 95 mm). The planner therefore does not use the capsule
+distance: :mod:`apf3d.collision.distance` traverses this tree (:attr:`PointCloud.tree`) with
+tighter bounds and refines the candidates to the exact ball-to-hull distance by GJK (see its
+docstring for the tolerance); validation uses :meth:`PointCloud.within` here.
 
 The structure: points sorted along a 30-bit Morton (Z-order) curve over their bounding box
 (compiled LSD radix sort, 3 passes of 10 bits, O(N)); leaves of :data:`LEAF_SIZE` consecutive
