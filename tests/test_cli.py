@@ -155,7 +155,8 @@ SUBPROCESS_INVALID: list[tuple[str, list[str], str]] = [
     ("unknown-flag", ["plan", str(TABLE), "--bogus"], r"unrecognized arguments: --bogus"),
     ("bench-missing-file", ["bench", "nope.json"], r"nope\.json: cannot read problem set"),
     ("profile-unknown-robot", ["profile", "--robot", "kuka", "--samples", "1"],
-     r"unknown robot 'kuka'; valid names: panda, ur5, planar3"),
+     r"unknown robot 'kuka'; valid names: panda, ur3, ur5, ur10, xarm7, z1, kinova, so100, so101, "
+     r"baxter, tiago, planar3"),
 ]
 IN_PROCESS_INVALID: list[tuple[str, list[str], str]] = [
     ("out-of-limits", ["plan", "limits.toml"],

@@ -57,6 +57,7 @@ from apf3d.exceptions import (
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.problems.loading import load_scene, scene_from_dict
 from apf3d.problems.scene import Goal, Scene
+from apf3d.robots.robot import EXAMPLE_ROBOTS
 from apf3d.tools.stress import to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -641,10 +642,10 @@ def test_check_configuration_and_plan_api(planar: Scene, q: Any) -> None:
 
 
 @_settings(30)
-@given(name=st.one_of(_text, st.sampled_from(["Panda", "panda ", "ur10", "planar", "", "PANDA"])))
+@given(name=st.one_of(_text, st.sampled_from(["Panda", "panda ", "ur11", "planar", "", "PANDA"])))
 def test_unknown_robot_names(name: str) -> None:
-    assume(name not in ("panda", "ur5", "planar3"))
-    with pytest.raises(apf3d.RobotNotFound, match="valid names: panda, ur5, planar3"):
+    assume(name not in EXAMPLE_ROBOTS)
+    with pytest.raises(apf3d.RobotNotFound, match="valid names: " + ", ".join(EXAMPLE_ROBOTS)):
         apf3d.Robot.from_example(name)
     with pytest.raises(SceneError, match=r"robot(\.name)?: unknown robot"):
         scene_from_dict({"name": "x", "robot": name, "start": [0, 0, 0], "goal": {"q": [0, 0, 0]}},

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from apf3d import FrameNotFound, InvalidParameter, Robot, RobotNotFound
-from apf3d.robots.robot import find_example_robot_data
+from apf3d.robots.robot import EXAMPLE_ROBOTS, find_example_robot_data
 
 
 def test_panda_is_reduced_to_seven_joints(panda):
@@ -38,7 +38,8 @@ def test_ur5(ur5):
 
 
 def test_unknown_robot_lists_names():
-    with pytest.raises(RobotNotFound, match="unknown robot 'pandas'.*panda, ur5, planar3"):
+    valid = ", ".join(EXAMPLE_ROBOTS)
+    with pytest.raises(RobotNotFound, match=f"unknown robot .pandas.; valid names: {valid}"):
         Robot.from_example("pandas")
 
 

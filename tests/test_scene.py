@@ -334,9 +334,11 @@ ERRORS: list[tuple[str, Mutation, str, str]] = [
      setitem("goal", value={"position": [0.4, 0.0, 0.5], "orientation_xyzw": [0, 0, 0, 0]}),
      r"goal\.orientation_xyzw", "zero quaternion"),
     ("unknown-robot", setitem("robot", value="kuka"), r"robot\.name",
-     r"unknown robot 'kuka'; valid names: panda, ur5, planar3"),
+     r"unknown robot 'kuka'; valid names: panda, ur3, ur5, ur10, xarm7, z1, kinova, so100, so101, "
+     r"baxter, tiago, planar3"),
     ("unknown-robot-table", setitem("robot", value={"name": "iiwa"}), r"robot\.name",
-     r"unknown robot 'iiwa'; valid names: panda, ur5, planar3"),
+     r"unknown robot 'iiwa'; valid names: panda, ur3, ur5, ur10, xarm7, z1, kinova, so100, so101, "
+     r"baxter, tiago, planar3"),
     ("robot-not-a-name", setitem("robot", value=["panda"]), "robot",
      r"must be a robot name or a table, got \['panda'\]"),
     ("missing-robot", setitem("robot", value=None), "robot",
@@ -564,7 +566,8 @@ PROBLEM_SET_ERRORS: list[tuple[str, Callable[[dict[str, Any]], Any], str, str]] 
      r"must be \['panda_joint1'"),
     ("unknown-header-key", lambda d: d.update(problem=[]), "problem", "unknown key"),
     ("unknown-robot", lambda d: d.update(robot="kuka"), r"robot\.name",
-     r"unknown robot 'kuka'; valid names: panda, ur5, planar3"),
+     r"unknown robot 'kuka'; valid names: panda, ur3, ur5, ur10, xarm7, z1, kinova, so100, so101, "
+     r"baxter, tiago, planar3"),
     ("missing-robot", lambda d: d.pop("robot"), "robot", "must be a non-empty string, got None"),
     ("no-problems", lambda d: d.update(problems=[]), "problems", "must be a non-empty list"),
     ("problems-not-a-list", lambda d: d.update(problems={"p0": 1}), "problems",

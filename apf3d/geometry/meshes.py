@@ -131,7 +131,7 @@ def principal_extents(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Extents (m) of the vertices along their principal axes, largest first, and the axes
     (rows of a 3x3 orthonormal matrix)."""
     centred = vertices - vertices.mean(axis=0)
-    _, _, axes = np.linalg.svd(centred, full_matrices=True)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
     extents = np.ptp(centred @ axes.T, axis=0)
     order = np.argsort(-extents, kind="stable")
     return extents[order], axes[order]

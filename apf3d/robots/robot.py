@@ -19,12 +19,13 @@ network access is needed.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
 import sysconfig
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,9 +34,7 @@ import numpy as np
 import pinocchio as pin
 
 from apf3d.exceptions import FrameNotFound, InvalidParameter, RobotNotFound
-from apf3d.geometry import shapes
-
-EXAMPLE_ROBOTS = ("panda", "ur5", "planar3")
+from apf3d.geometry import hullcache, shapes
 
 #: Link lengths (m) of the built-in planar arm. The base sits at the origin, the three joints
 #: rotate about z, so the reach is 2.5 m and every goal of the paper's section IV is reachable.
@@ -44,6 +43,13 @@ PLANAR3_LINK_LENGTHS = (1.0, 1.0, 0.5)
 PLANAR3_LINK_RADIUS = 0.03
 #: Joint values may leave the limits by this much (rad or m) (rounding of the files' numbers).
 LIMIT_TOLERANCE = 1e-9
+#: Random configurations (seeded) of the computed self-collision pairs, the seed, and the share
+#: of them in which a pair of hulls must collide to count as always in collision (MoveIt's rule).
+SELF_PAIR_SAMPLES = 100
+SELF_PAIR_SEED = 0
+ALWAYS_COLLIDING_SHARE = 0.95
+#: Limits (rad) given to a URDF ``continuous`` joint that has none: it is planned as revolute.
+CONTINUOUS_LIMITS = (-math.pi, math.pi)
 
 
 @dataclass(frozen=True)
@@ -68,13 +74,29 @@ class Robot:
     name: str
     model: pin.Model
     collision_model: pin.GeometryModel
-    visual_model: pin.GeometryModel
     distance_shapes: tuple[coal.CollisionGeometry, ...]
     self_pairs: tuple[tuple[int, int], ...]
     end_effector: str
     q0: np.ndarray
     control_points: tuple[ControlPoint, ...]
     link_names: tuple[str, ...] = field(default=())
+    #: ``"srdf"`` (the SRDF's ``disable_collisions``) or ``"computed"`` (see :func:`self_pairs`).
+    self_pairs_source: str = "computed"
+    #: The visual geometry, or a function that loads it (the visual meshes are only drawn, and
+    #: loading them can take longer than the rest of the robot: they are read on first use).
+    visual_source: pin.GeometryModel | Callable[[], pin.GeometryModel] | None = field(
+        default=None, repr=False)
+
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """The visual geometry (loaded on first use; the collision geometry if there is none)."""
+        source = self.visual_source
+        if source is None:
+            return self.collision_model
+        if not isinstance(source, pin.GeometryModel):
+            source = source()
+            object.__setattr__(self, "visual_source", source)  # memoised, same value
+        return source
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -84,9 +106,13 @@ class Robot:
         """Load a robot shipped with apf3d's dependencies, offline.
 
         Args:
-            name: ``"panda"`` (7 DoF, fingers locked at 0.04 m unless ``locked_joints`` says
-                otherwise), ``"ur5"`` (6 DoF) or ``"planar3"`` (the paper's planar 3-DoF arm).
+            name: one of :data:`EXAMPLE_ROBOTS`: an example-robot-data arm (``"panda"``: 7 DoF,
+                fingers locked at 0.04 m; ``"baxter"``: its right arm, the rest locked; ...; see
+                the README's table) or ``"planar3"`` (the paper's planar 3-DoF arm).
             locked_joints: joint name -> value (m or rad) of joints held fixed.
+
+        Raises:
+            RobotNotFound: an unknown name (the message lists the valid ones).
         """
         if not isinstance(name, str):
             raise InvalidParameter(f"a robot name must be a string, got {name!r}; valid names: "
@@ -101,14 +127,15 @@ class Robot:
             )
         spec = _EXAMPLES[name]
         share = find_example_robot_data()
-        locked = dict(spec["locked"])
+        locked = dict(spec.get("locked", {}))
         locked.update(locked_joints or {})
         robots = share / "example-robot-data" / "robots"
         return cls.from_urdf(
             robots / spec["urdf"],
-            srdf=robots / spec["srdf"],
+            srdf=robots / spec["srdf"] if spec.get("srdf") else None,
             package_dirs=[share],
             locked_joints=locked,
+            planned_joints=spec.get("planned"),
             end_effector=spec["ee"],
             q0=spec.get("q0"),
             name=name,
@@ -124,8 +151,13 @@ class Robot:
         end_effector: str | None = None,
         q0: Sequence[float] | Mapping[str, float] | None = None,
         name: str | None = None,
+        planned_joints: Sequence[str] | None = None,
     ) -> Robot:
         """Load any fixed-base arm from a URDF (and optionally its SRDF).
+
+        ``continuous`` joints are planned as revolute joints over their URDF limits, else
+        :data:`CONTINUOUS_LIMITS`. A URDF without collision elements is checked with its visual
+        geometry. The visual meshes are read on first use of ``visual_model``.
 
         Args:
             urdf: path of the URDF file.
@@ -136,28 +168,28 @@ class Robot:
             q0: default configuration of the planned joints (default: SRDF ``default`` state,
                 else the middle of the joint limits).
             name: robot name (default: the URDF's robot name).
+            planned_joints: if given, the joints planned; every other joint is locked (at its
+                ``locked_joints`` value, else 0 clipped into its limits).
         """
         urdf = Path(urdf)
         if not urdf.is_file():
             raise InvalidParameter(f"URDF file not found: {urdf}")
+        dirs = [str(p) for p in package_dirs]
         try:
-            model, col, vis = pin.buildModelsFromUrdf(
-                str(urdf), package_dirs=[str(p) for p in package_dirs]
-            )
+            model, col, xml = _load_urdf(urdf, dirs)
+            visual_loader = functools.partial(_load_visual, str(urdf), xml, tuple(dirs))
+            visual = None
+            if col.ngeoms == 0:
+                col = visual = visual_loader()
         except (RuntimeError, ValueError, OSError) as exc:
             raise InvalidParameter(f"cannot load URDF {urdf}: {exc}") from exc
         srdf_text = Path(srdf).read_text() if srdf is not None else None
         if q0 is None and srdf_text is not None:
             q0 = _srdf_default_state(srdf_text)
         return cls.from_pinocchio(
-            model,
-            col,
-            vis,
-            srdf=srdf_text,
-            locked_joints=locked_joints,
-            end_effector=end_effector,
-            q0=q0,
-            name=name or model.name,
+            model, col, visual, srdf=srdf_text, locked_joints=locked_joints,
+            planned_joints=planned_joints, end_effector=end_effector, q0=q0,
+            name=name or model.name, visual_loader=None if visual is not None else visual_loader,
         )
 
     @classmethod
@@ -169,26 +201,34 @@ class Robot:
         *,
         srdf: str | None = None,
         locked_joints: Mapping[str, float] | None = None,
+        planned_joints: Sequence[str] | None = None,
         end_effector: str | None = None,
         q0: Sequence[float] | Mapping[str, float] | np.ndarray | None = None,
         name: str | None = None,
+        visual_loader: Callable[[], pin.GeometryModel] | None = None,
     ) -> Robot:
         """Wrap an existing pinocchio model; the caller's objects are copied, never modified.
 
         Args:
             model: a fixed-base model with revolute/prismatic joints (``nq == nv``).
             collision_model: its collision geometry.
-            visual_model: its visual geometry (default: the collision geometry).
-            srdf: SRDF *text* whose ``disable_collisions`` entries remove self-collision pairs.
+            visual_model: its visual geometry (default: ``visual_loader``, else the collision
+                geometry).
+            srdf: SRDF *text* whose ``disable_collisions`` entries remove self-collision pairs
+                (without such entries the pairs are computed, see :func:`computed_self_pairs`).
             locked_joints: joint name -> value of joints held fixed.
+            planned_joints: if given, the joints planned; every other joint is locked.
             end_effector: name of the end-effector frame (default: the last frame).
             q0: default configuration of the planned joints (default: middle of the limits).
             name: robot name.
+            visual_loader: returns the visual geometry of ``model``; called on first use.
         """
+        locked = _planned_locks(model, locked_joints or {}, planned_joints)
+        full = pin.Model(model)
         model, col, vis, _ = _lock_joints(
             pin.Model(model), pin.GeometryModel(collision_model),
             pin.GeometryModel(visual_model if visual_model is not None else collision_model),
-            locked_joints or {},
+            locked,
         )
         if model.nq != model.nv:
             raise InvalidParameter(
@@ -201,17 +241,28 @@ class Robot:
         q0_arr = _default_q0(model, q0)
         disabled = _srdf_disabled_pairs(srdf) if srdf else set()
         link_names = tuple(_link_name(model, g) for g in col.geometryObjects)
+        convex = tuple(_distance_shape(g) for g in col.geometryObjects)
+        if disabled:
+            pairs = _self_pairs(model, col, link_names, disabled, use_adjacency=False)
+        else:
+            pairs = computed_self_pairs(model, col, convex, q0_arr)
+        visual: pin.GeometryModel | Callable[[], pin.GeometryModel] | None = None
+        if visual_model is not None:
+            visual = vis
+        elif visual_loader is not None:
+            visual = functools.partial(_reduced_visual, full, visual_loader, dict(locked))
         return cls(
             name=name or model.name,
             model=model,
             collision_model=col,
-            visual_model=vis,
-            distance_shapes=tuple(shapes.convex(g.geometry) for g in col.geometryObjects),
-            self_pairs=_self_pairs(model, col, link_names, disabled, use_adjacency=not srdf),
+            distance_shapes=convex,
+            self_pairs=pairs,
             end_effector=ee,
             q0=q0_arr,
             control_points=_paper_control_points(model, ee),
             link_names=link_names,
+            self_pairs_source="srdf" if disabled else "computed",
+            visual_source=visual,
         )
 
     # ------------------------------------------------------------------ cheap lookups
@@ -243,7 +294,7 @@ class Robot:
     @property
     def end_effector_id(self) -> int:
         """Frame index of the end effector."""
-        return int(self.model.getFrameId(self.end_effector))
+        return frame_id(self.model, self.end_effector)
 
     def end_effector_position(self, q: np.ndarray) -> np.ndarray:
         """World position (m) of the end effector at configuration ``q``."""
@@ -292,6 +343,12 @@ class Robot:
 
 
 # ---------------------------------------------------------------------- example-robot-data
+#: A common "ready" pose of the UR arms (their SRDFs have no default state), elbow up.
+_UR_READY = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+
+#: The example-robot-data arms: URDF and SRDF (paths under ``example-robot-data/robots``),
+#: end-effector frame, locked joints (name -> value), ``planned`` joints (every other joint is
+#: locked at 0 clipped into its limits) and ``q0`` (default: the SRDF's state, else 0 clipped).
 _EXAMPLES: dict[str, dict] = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",
@@ -299,15 +356,51 @@ _EXAMPLES: dict[str, dict] = {
         "locked": {"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04},
         "ee": "panda_hand_tcp",
     },
+    "ur3": {"urdf": "ur_description/urdf/ur3_robot.urdf", "ee": "tool0", "q0": _UR_READY},
     "ur5": {
         "urdf": "ur_description/urdf/ur5_robot.urdf",
         "srdf": "ur_description/srdf/ur5.srdf",
         "locked": {},
         "ee": "tool0",
-        # The UR5 SRDF has no default state: a common "ready" pose, elbow up.
-        "q0": [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+        "q0": _UR_READY,
     },
+    "ur10": {"urdf": "ur_description/urdf/ur10_robot.urdf", "ee": "tool0", "q0": _UR_READY},
+    "xarm7": {"urdf": "xarm_description/urdf/xarm7.urdf",
+              "srdf": "xarm_description/srdf/xarm7.srdf", "ee": "link_eef"},
+    "z1": {"urdf": "z1_description/urdf/z1.urdf", "srdf": "z1_description/srdf/z1.srdf",
+           "locked": {"jointGripper": 0.0}, "ee": "gripperStator"},
+    "kinova": {"urdf": "kinova_description/robots/kinova.urdf",
+               "srdf": "kinova_description/srdf/kinova.srdf", "ee": "j2s6s200_end_effector"},
+    "so100": {"urdf": "so_arm_description/urdf/so100.urdf", "locked": {"gripper": 0.0},
+              "ee": "gripper"},
+    "so101": {"urdf": "so_arm_description/urdf/so101.urdf", "locked": {"gripper": 0.0},
+              "ee": "gripper_frame_link"},
+    "baxter": {"urdf": "baxter_description/urdf/baxter.urdf",
+               "srdf": "baxter_description/srdf/baxter_manipulation.srdf",
+               "planned": ("right_s0", "right_s1", "right_e0", "right_e1", "right_w0",
+                           "right_w1", "right_w2"),
+               "ee": "right_gripper"},
+    "tiago": {"urdf": "tiago_description/robots/tiago.urdf", "locked": {"torso_lift_joint": 0.15},
+              "planned": tuple(f"arm_{k}_joint" for k in range(1, 8)), "ee": "arm_tool_link"},
 }
+
+#: Names :meth:`Robot.from_example` knows.
+EXAMPLE_ROBOTS = (*_EXAMPLES, "planar3")
+
+
+def frame_id(model: pin.Model, name: str) -> int:
+    """Index of the frame ``name``; when several frames have it (a link and the fixed joint
+    of the same name: the z1's ``gripperStator``), the link's (BODY) frame.
+
+    Raises:
+        FrameNotFound: no frame has that name.
+    """
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not ids:
+        names = ", ".join(f.name for f in model.frames)
+        raise FrameNotFound(f"frame {name!r} not in the model; frames: {names}")
+    body = [i for i in ids if model.frames[i].type == pin.FrameType.BODY]
+    return (body or ids)[0]
 
 
 def find_example_robot_data() -> Path:
@@ -344,6 +437,90 @@ def _srdf_disabled_pairs(srdf_text: str) -> set[frozenset[str]]:
         frozenset((d.get("link1", ""), d.get("link2", "")))
         for d in root.findall("disable_collisions")
     }
+
+
+# ---------------------------------------------------------------------- URDF loading
+def _load_urdf(urdf: Path, dirs: list[str]) -> tuple[pin.Model, pin.GeometryModel, str | None]:
+    """The model and collision geometry of a URDF, and the rewritten XML (None when the file
+    needs no rewriting: it has no ``continuous`` joint)."""
+    xml = _revolute_continuous(urdf.read_text())
+    if xml is None:
+        model = pin.buildModelFromUrdf(str(urdf))
+        col = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION,
+                                    package_dirs=dirs)
+    else:
+        model = pin.buildModelFromXML(xml)
+        col = pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.COLLISION,
+                                          package_dirs=[*dirs, str(urdf.parent)])
+    return model, col, xml
+
+
+def _load_visual(urdf: str, xml: str | None, dirs: tuple[str, ...]) -> pin.GeometryModel:
+    """The visual geometry of the model :func:`_load_urdf` builds from the same arguments."""
+    if xml is None:
+        model = pin.buildModelFromUrdf(urdf)
+        return pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.VISUAL, package_dirs=list(dirs))
+    model = pin.buildModelFromXML(xml)
+    return pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL,
+                                       package_dirs=[*dirs, str(Path(urdf).parent)])
+
+
+def _revolute_continuous(text: str) -> str | None:
+    """The URDF with its ``continuous`` joints made revolute (pinocchio gives those nq=2, nv=1,
+    which the planner does not support): limits from the URDF, else :data:`CONTINUOUS_LIMITS`.
+    None when the URDF has no continuous joint."""
+    if 'continuous' not in text:
+        return None
+    root = ET.fromstring(text)
+    joints = [j for j in root.iter("joint") if j.get("type") == "continuous"]
+    if not joints:
+        return None
+    for joint in joints:
+        joint.set("type", "revolute")
+        limit = joint.find("limit")
+        if limit is None:
+            limit = ET.SubElement(joint, "limit", {"effort": "0", "velocity": repr(math.pi)})
+        if limit.get("lower") is None or limit.get("upper") is None:
+            limit.set("lower", repr(CONTINUOUS_LIMITS[0]))
+            limit.set("upper", repr(CONTINUOUS_LIMITS[1]))
+    return ET.tostring(root, encoding="unicode")
+
+
+def _reduced_visual(model: pin.Model, loader: Callable[[], pin.GeometryModel],
+                    locked: Mapping[str, float]) -> pin.GeometryModel:
+    """The visual geometry of ``loader``, reduced like the collision geometry was."""
+    vis = loader()
+    return _lock_joints(pin.Model(model), vis, pin.GeometryModel(vis), locked)[1]
+
+
+def _planned_locks(model: pin.Model, locked: Mapping[str, float],
+                   planned: Sequence[str] | None) -> dict[str, float]:
+    """``locked``, plus every joint not in ``planned`` (when given) at 0 clipped into its
+    limits."""
+    out = dict(locked)
+    if planned is None:
+        return out
+    names = list(model.names[1:])
+    for jname in planned:
+        if jname not in names:
+            raise FrameNotFound(f"planned joint {jname!r} not in the model; joints: "
+                                f"{', '.join(names)}")
+    for jid, jname in enumerate(names, start=1):
+        if jname in planned or jname in out or model.joints[jid].nq != 1:
+            continue
+        idx = model.joints[jid].idx_q
+        out[jname] = float(np.clip(0.0, model.lowerPositionLimit[idx],
+                                   model.upperPositionLimit[idx]))
+    return out
+
+
+def _distance_shape(geom: pin.GeometryObject) -> coal.CollisionGeometry:
+    """The planner's convex shape of a collision object: the hull of a mesh file comes from the
+    on-disk cache (:mod:`apf3d.geometry.hullcache`)."""
+    path = str(getattr(geom, "meshPath", ""))
+    if isinstance(geom.geometry, coal.BVHModelBase) and os.path.isfile(path):
+        return hullcache.cached_hull(geom.geometry, path, np.asarray(geom.meshScale))
+    return shapes.convex(geom.geometry)
 
 
 # ---------------------------------------------------------------------- model preparation
@@ -390,8 +567,29 @@ def _lock_joints(
         ids.append(jid)
     if not ids:
         return model, col, vis, q_ref
+    clashes = _rename_clashing(model, ids)
     reduced, (col_r, vis_r) = pin.buildReducedModel(model, [col, vis], ids, q_ref)
+    for frame in reduced.frames:
+        frame.name = clashes.get(frame.name, frame.name)
     return reduced, col_r, vis_r, q_ref
+
+
+def _rename_clashing(model: pin.Model, ids: Sequence[int]) -> dict[str, str]:
+    """Give the locked joints that share their name with another frame (the so100's joint and
+    link ``gripper``) a temporary name, which pinocchio's reduction needs to tell the two apart;
+    returns temporary name -> name."""
+    out = {}
+    for jid in ids:
+        name = model.names[jid]
+        if sum(f.name == name for f in model.frames) < 2:
+            continue
+        temp = f"{name}#locked"
+        model.names[jid] = temp
+        for frame in model.frames:
+            if frame.name == name and frame.type == pin.FrameType.JOINT:
+                frame.name = temp
+        out[temp] = name
+    return out
 
 
 def _default_q0(
@@ -441,10 +639,60 @@ def _self_pairs(
     return tuple(pairs)
 
 
+def computed_self_pairs(
+    model: pin.Model, col: pin.GeometryModel, convex: Sequence[coal.CollisionGeometry],
+    q0: np.ndarray,
+) -> tuple[tuple[int, int], ...]:
+    """Self-collision pairs of a robot without SRDF ``disable_collisions``: pairs of collision
+    objects on different, non-adjacent joints whose convex shapes (the planner's) are apart at
+    ``q0`` and collide in fewer than :data:`ALWAYS_COLLIDING_SHARE` of
+    :data:`SELF_PAIR_SAMPLES` random configurations (seed :data:`SELF_PAIR_SEED`, uniform in the
+    limits; MoveIt's "default" and "always in collision" rules)."""
+    link_names = [_link_name(model, g) for g in col.geometryObjects]
+    candidates = _self_pairs(model, col, link_names, set(), use_adjacency=True)
+    if not candidates:
+        return candidates
+    pairs = np.array(candidates, dtype=np.int64)
+    rng = np.random.default_rng(SELF_PAIR_SEED)
+    lower = np.maximum(model.lowerPositionLimit, -math.pi)
+    upper = np.minimum(model.upperPositionLimit, math.pi)
+    samples = rng.uniform(lower, upper, size=(SELF_PAIR_SAMPLES, model.nq))
+    if _colliding(model, col, convex, pairs, q0).any():
+        pairs = pairs[~_colliding(model, col, convex, pairs, q0)]
+    hits = np.zeros(len(pairs))
+    for q in samples:
+        hits += _colliding(model, col, convex, pairs, q)
+    keep = hits < ALWAYS_COLLIDING_SHARE * SELF_PAIR_SAMPLES
+    return tuple((int(a), int(b)) for a, b in pairs[keep])
+
+
+def _colliding(model: pin.Model, col: pin.GeometryModel,
+               convex: Sequence[coal.CollisionGeometry], pairs: np.ndarray, q: np.ndarray
+               ) -> np.ndarray:
+    """Which ``pairs`` of convex shapes collide at ``q`` (bounding spheres first)."""
+    data, gdata = model.createData(), col.createData()
+    pin.updateGeometryPlacements(model, data, col, gdata, np.asarray(q, dtype=float))
+    poses = [coal.Transform3s(m.rotation, m.translation) for m in gdata.oMg]
+    for shape in convex:
+        shape.computeLocalAABB()
+    centres = np.array([p.transform(np.asarray(s.aabb_center))
+                        for p, s in zip(poses, convex, strict=True)])
+    radii = np.array([float(s.aabb_radius) for s in convex])
+    near = (np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+            <= radii[pairs[:, 0]] + radii[pairs[:, 1]])
+    out = np.zeros(len(pairs), dtype=bool)
+    request = coal.CollisionRequest()
+    for k in np.flatnonzero(near):
+        a, b = pairs[k]
+        result = coal.CollisionResult()
+        out[k] = coal.collide(convex[a], poses[a], convex[b], poses[b], request, result) > 0
+    return out
+
+
 def _paper_control_points(model: pin.Model, ee: str) -> tuple[ControlPoint, ...]:
     """The paper's control points: every joint origin, every link midpoint, the end effector."""
     points = []
-    fid = model.getFrameId(ee)
+    fid = frame_id(model, ee)
     ee_frame = model.frames[fid]
     for j in range(1, model.njoints):
         points.append(ControlPoint(model.names[j], j, np.zeros(3)))

@@ -40,6 +40,7 @@ from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
 from apf3d.geometry.paths import check_path
 from apf3d.geometry.pointcloud import voxel_downsample
 from apf3d.result import write_text_atomic
+from apf3d.robots.robot import frame_id
 
 with warnings.catch_warnings():  # meshcat imports the deprecated zmq.eventloop.ioloop
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -250,7 +251,7 @@ def _ee_frame_id(model: pin.Model, end_effector: str | None) -> int:
     if not model.existFrame(end_effector):
         names = ", ".join(f.name for f in model.frames)
         raise FrameNotFound(f"unknown end-effector frame {end_effector!r}; frames: {names}")
-    return model.getFrameId(end_effector)
+    return frame_id(model, end_effector)
 
 
 def _sample_motion(

@@ -1,0 +1,155 @@
+"""The on-disk cache of convex hulls, so that a robot's hulls are computed once per mesh file.
+
+A hull is stored as ``<key>.npz`` in ``hulls/`` of :func:`cache_dir`: its vertices, its triangles,
+coal's binary archive of the hull and a SHA-256 of all three. The key is the SHA-256 of the mesh
+file's bytes, the scale and :data:`HULL_VERSION`: a changed mesh file has a new key (the old
+entry is never read again), and changing :func:`apf3d.geometry.meshes.convex_hull` means bumping
+:data:`HULL_VERSION`. An entry
+that cannot be read, has the wrong arrays, or whose checksum or inputs do not match is rebuilt
+and rewritten (atomically: a temporary file, then ``os.replace``); a cache folder that cannot be
+written is skipped, never an error.
+
+A hull read from the cache is coal's own archive of the hull qhull returned (points in the same
+order, triangles, neighbours, normals), checked against the stored vertices and triangles: the
+planner's paths are bit-identical either way.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import coal
+import numpy as np
+
+from apf3d.geometry import meshes
+
+#: Version of the hull code; part of every key (bump it when ``convex_hull`` changes).
+HULL_VERSION = 1
+#: Environment variable that overrides the cache folder.
+CACHE_ENV = "APF3D_CACHE_DIR"
+
+
+def cache_dir() -> Path:
+    """``$APF3D_CACHE_DIR``, else ``$XDG_CACHE_HOME/apf3d``, else ``~/.cache/apf3d``."""
+    override = os.environ.get(CACHE_ENV)
+    if override:
+        return Path(override)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "apf3d"
+
+
+def hull_key(mesh_file: str | os.PathLike[str], scale: np.ndarray) -> str:
+    """SHA-256 (hex) of the mesh file's bytes, the scale and :data:`HULL_VERSION`."""
+    digest = hashlib.sha256(Path(mesh_file).read_bytes())
+    digest.update(np.ascontiguousarray(np.asarray(scale, dtype="<f8").ravel()).tobytes())
+    digest.update(f"hull-v{HULL_VERSION}".encode())
+    return digest.hexdigest()
+
+
+def cached_hull(shape: coal.BVHModelBase, mesh_file: str | os.PathLike[str],
+                scale: np.ndarray) -> coal.ConvexBase:
+    """The convex hull of ``shape`` (the mesh of ``mesh_file`` at ``scale``), from the cache
+    when a valid entry exists, else computed by :func:`apf3d.geometry.meshes.convex_hull` and
+    stored."""
+    key = hull_key(mesh_file, scale)
+    entry = cache_dir() / "hulls" / f"{key}.npz"
+    cached = _read(entry, key)
+    if cached is not None:
+        return cached
+    hull = meshes.convex_hull(shape)
+    _write(entry, key, hull)
+    return hull
+
+
+def _arrays(hull: coal.ConvexBase) -> tuple[np.ndarray, np.ndarray]:
+    points = np.asarray(hull.points(), dtype=float).reshape(-1, 3).copy()
+    triangles = np.array([[int(t[k]) for k in range(3)] for t in
+                          (hull.polygons(i) for i in range(hull.num_polygons))],
+                         dtype=np.int64).reshape(-1, 3)
+    return points, triangles
+
+
+def _checksum(key: str, points: np.ndarray, triangles: np.ndarray, archive: np.ndarray) -> str:
+    digest = hashlib.sha256(key.encode())
+    digest.update(np.ascontiguousarray(points, dtype="<f8").tobytes())
+    digest.update(np.ascontiguousarray(triangles, dtype="<i8").tobytes())
+    digest.update(np.ascontiguousarray(archive, dtype=np.uint8).tobytes())
+    return digest.hexdigest()
+
+
+def _read(entry: Path, key: str) -> coal.Convex | None:
+    """The entry's hull, or None when it is missing or not valid."""
+    if not entry.is_file():
+        return None
+    try:
+        with np.load(entry, allow_pickle=False) as data:
+            points, triangles, archive = data["points"], data["triangles"], data["archive"]
+            stored_key, checksum = str(data["key"]), str(data["checksum"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if not _valid_arrays(points, triangles) or archive.dtype != np.uint8 or \
+            stored_key != key or checksum != _checksum(key, points, triangles, archive):
+        return None
+    hull = _from_archive(archive)
+    if hull is None or hull.num_polygons != len(triangles) or \
+            not np.array_equal(np.asarray(hull.points()).reshape(-1, 3), points):
+        return None
+    return hull
+
+
+def _valid_arrays(points: np.ndarray, triangles: np.ndarray) -> bool:
+    if points.dtype != np.float64 or points.ndim != 2 or points.shape[1] != 3 or \
+            len(points) == 0 or not np.all(np.isfinite(points)):
+        return False
+    return bool(triangles.dtype == np.int64 and triangles.ndim == 2 and triangles.shape[1] == 3
+                and len(triangles) > 0 and triangles.min() >= 0
+                and triangles.max() < len(points))
+
+
+def _from_archive(archive: np.ndarray) -> coal.Convex | None:
+    """A hull from coal's binary archive (written to a temporary file: coal reads files)."""
+    fd, tmp = tempfile.mkstemp(prefix="apf3d-hull-", suffix=".bin")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(archive.tobytes())
+        hull = coal.Convex()
+        hull.loadFromBinary(tmp)
+        return hull
+    except (OSError, RuntimeError, ValueError):
+        return None
+    finally:
+        os.unlink(tmp)
+
+
+def _to_archive(hull: coal.ConvexBase) -> np.ndarray:
+    fd, tmp = tempfile.mkstemp(prefix="apf3d-hull-", suffix=".bin")
+    os.close(fd)
+    try:
+        hull.saveToBinary(tmp)
+        return np.frombuffer(Path(tmp).read_bytes(), dtype=np.uint8)
+    finally:
+        os.unlink(tmp)
+
+
+def _write(entry: Path, key: str, hull: coal.ConvexBase) -> None:
+    """Store an entry atomically; an unwritable cache folder is skipped."""
+    try:
+        points, triangles = _arrays(hull)
+        archive = _to_archive(hull)
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=entry.parent, prefix=".tmp-", suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, points=points, triangles=triangles, archive=archive,
+                         key=np.array(key),
+                         checksum=np.array(_checksum(key, points, triangles, archive)))
+            os.replace(tmp, entry)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except (OSError, RuntimeError):
+        return
