@@ -108,13 +108,18 @@ def build_parser() -> argparse.ArgumentParser:
     fg.add_argument("--resolution", type=int, default=120, help="grid cells per axis")
 
     st = sub.add_parser("stress", help="plan random scenes and re-check every success")
-    st.add_argument("--robot", default="planar3", choices=["panda", "ur5", "planar3"])
+    st.add_argument("--robot", default="planar3",
+                    help="a Robot.from_example name: panda, ur5, xarm7, ... (default planar3)")
     st.add_argument("--scenes", type=int, default=100, help="number of random scenes")
     st.add_argument("--seed", type=int, default=0, help="generator seed (>= 0)")
     st.add_argument("--workers", type=int, default=1, help="processes")
     st.add_argument("--out", help="write STRESS.json")
     st.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
                     help="override a planner option (repeatable), e.g. --set max_iterations=300")
+
+    ar = sub.add_parser("arms", help="the example arms: DoF, frames, geometry, load times")
+    ar.add_argument("names", nargs="*", help="arms (default: every example robot)")
+    ar.add_argument("--no-timing", action="store_true", help="skip the load-time columns")
     return parser
 
 
@@ -133,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers = {"plan": _plan, "bench": _bench, "bench-trajectory": _bench_trajectory,
                 "profile": _profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
-                "stress": _stress}
+                "stress": _stress, "arms": _arms}
     try:
         _check_arguments(args)
         _say_if_compiling(args)
@@ -477,6 +482,14 @@ def _stress(args: argparse.Namespace) -> int:
         write_json_atomic(args.out, report)
     summary = report["summary"]
     return EXIT_UNSOLVED if summary["false_successes"] or summary["crashes"] else EXIT_OK
+
+
+def _arms(args: argparse.Namespace) -> int:
+    """The table of example arms; load times from fresh processes (first, then cached)."""
+    from apf3d.tools import arms
+
+    print(arms.run(args.names or None, timed=not args.no_timing))
+    return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,12 @@ from apf3d import Robot
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "scenes"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _hull_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Tests never read or fill the user's cache: a session-wide temporary APF3D_CACHE_DIR."""
+    os.environ["APF3D_CACHE_DIR"] = str(tmp_path_factory.mktemp("apf3d-cache"))
 
 
 @pytest.fixture(scope="session")

@@ -153,3 +153,45 @@ def _write(entry: Path, key: str, hull: coal.ConvexBase) -> None:
                 os.unlink(tmp)
     except (OSError, RuntimeError):
         return
+
+
+# ---------------------------------------------------------------------- other cached arrays
+def load_array(kind: str, key: str) -> np.ndarray | None:
+    """An int64 array stored by :func:`store_array` under ``kind/key.npz``, or None when it is
+    missing or does not match its checksum."""
+    entry = cache_dir() / kind / f"{key}.npz"
+    if not entry.is_file():
+        return None
+    try:
+        with np.load(entry, allow_pickle=False) as data:
+            values, checksum = data["values"], str(data["checksum"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if values.dtype != np.int64 or checksum != _array_checksum(key, values):
+        return None
+    return values
+
+
+def store_array(kind: str, key: str, values: np.ndarray) -> None:
+    """Store an int64 array under ``kind/key.npz`` atomically (skipped if not writable)."""
+    entry = cache_dir() / kind / f"{key}.npz"
+    values = np.ascontiguousarray(values, dtype=np.int64)
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=entry.parent, prefix=".tmp-", suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, values=values, checksum=np.array(_array_checksum(key, values)))
+            os.replace(tmp, entry)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except OSError:
+        return
+
+
+def _array_checksum(key: str, values: np.ndarray) -> str:
+    digest = hashlib.sha256(key.encode())
+    digest.update(repr(values.shape).encode())
+    digest.update(np.ascontiguousarray(values, dtype="<i8").tobytes())
+    return digest.hexdigest()

@@ -20,6 +20,7 @@ network access is needed.
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 import os
 import sys
@@ -45,9 +46,11 @@ PLANAR3_LINK_RADIUS = 0.03
 LIMIT_TOLERANCE = 1e-9
 #: Random configurations (seeded) of the computed self-collision pairs, the seed, and the share
 #: of them in which a pair of hulls must collide to count as always in collision (MoveIt's rule).
-SELF_PAIR_SAMPLES = 100
+SELF_PAIR_SAMPLES = 1000
 SELF_PAIR_SEED = 0
 ALWAYS_COLLIDING_SHARE = 0.95
+#: Version of the computed self-collision pairs' rule; part of their cache key.
+SELF_PAIR_VERSION = 1
 #: Limits (rad) given to a URDF ``continuous`` joint that has none: it is planned as revolute.
 CONTINUOUS_LIMITS = (-math.pi, math.pi)
 
@@ -388,6 +391,17 @@ _EXAMPLES: dict[str, dict] = {
 EXAMPLE_ROBOTS = (*_EXAMPLES, "planar3")
 
 
+def example_urdf(name: str) -> Path:
+    """Path of the URDF of the example arm ``name`` (not ``planar3``, which has none).
+
+    Raises:
+        RobotNotFound: not an example-robot-data arm.
+    """
+    if name not in _EXAMPLES:
+        raise RobotNotFound(f"unknown robot {name!r}; valid names: {', '.join(_EXAMPLES)}")
+    return find_example_robot_data() / "example-robot-data" / "robots" / _EXAMPLES[name]["urdf"]
+
+
 def frame_id(model: pin.Model, name: str) -> int:
     """Index of the frame ``name``; when several frames have it (a link and the fixed joint
     of the same name: the z1's ``gripperStator``), the link's (BODY) frame.
@@ -595,16 +609,16 @@ def _rename_clashing(model: pin.Model, ids: Sequence[int]) -> dict[str, str]:
 def _default_q0(
     model: pin.Model, q0: Sequence[float] | Mapping[str, float] | np.ndarray | None
 ) -> np.ndarray:
-    """``q0`` of the planned joints: given values (array, or joint name -> value), else zero
-    clipped into the limits."""
+    """``q0`` of the planned joints: given values (array, or joint name -> value, clipped into
+    the limits), else zero clipped into the limits."""
     base = np.clip(np.zeros(model.nq), model.lowerPositionLimit, model.upperPositionLimit)
     if q0 is None:
         return base
-    if isinstance(q0, Mapping):
+    if isinstance(q0, Mapping):  # an SRDF state, clipped (the kinova's is outside its limits)
         for jname, value in q0.items():
             if model.existJointName(jname):
                 base[model.joints[model.getJointId(jname)].idx_q] = float(value)
-        return base
+        return np.clip(base, model.lowerPositionLimit, model.upperPositionLimit)
     arr = np.asarray(q0, dtype=float)
     if arr.shape != (model.nq,):
         raise InvalidParameter(f"q0 must have shape ({model.nq},), got {arr.shape}")
@@ -643,27 +657,61 @@ def computed_self_pairs(
     model: pin.Model, col: pin.GeometryModel, convex: Sequence[coal.CollisionGeometry],
     q0: np.ndarray,
 ) -> tuple[tuple[int, int], ...]:
-    """Self-collision pairs of a robot without SRDF ``disable_collisions``: pairs of collision
-    objects on different, non-adjacent joints whose convex shapes (the planner's) are apart at
-    ``q0`` and collide in fewer than :data:`ALWAYS_COLLIDING_SHARE` of
-    :data:`SELF_PAIR_SAMPLES` random configurations (seed :data:`SELF_PAIR_SEED`, uniform in the
-    limits; MoveIt's "default" and "always in collision" rules)."""
+    """Self-collision pairs of a robot without SRDF ``disable_collisions``, by MoveIt's rules
+    applied to the planner's convex shapes (which contain the meshes): pairs of collision
+    objects on different, non-adjacent joints that are apart at ``q0`` ("default"), and collide
+    in some but fewer than :data:`ALWAYS_COLLIDING_SHARE` of :data:`SELF_PAIR_SAMPLES` random
+    configurations (seed :data:`SELF_PAIR_SEED`, uniform in the limits; "always" and "never").
+    The result is cached on disk, keyed by the model's joints, limits, geometry and ``q0``."""
     link_names = [_link_name(model, g) for g in col.geometryObjects]
     candidates = _self_pairs(model, col, link_names, set(), use_adjacency=True)
     if not candidates:
         return candidates
+    key = _pairs_key(model, col, convex, q0)
+    cached = hullcache.load_array("self_pairs", key)
+    if cached is not None and cached.ndim == 2 and cached.shape[1] == 2 and \
+            set(map(tuple, cached.tolist())) <= set(candidates):
+        return tuple((int(a), int(b)) for a, b in cached)
     pairs = np.array(candidates, dtype=np.int64)
+    pairs = pairs[~_colliding(model, col, convex, pairs, q0)]
     rng = np.random.default_rng(SELF_PAIR_SEED)
     lower = np.maximum(model.lowerPositionLimit, -math.pi)
     upper = np.minimum(model.upperPositionLimit, math.pi)
-    samples = rng.uniform(lower, upper, size=(SELF_PAIR_SAMPLES, model.nq))
-    if _colliding(model, col, convex, pairs, q0).any():
-        pairs = pairs[~_colliding(model, col, convex, pairs, q0)]
     hits = np.zeros(len(pairs))
-    for q in samples:
+    for q in rng.uniform(lower, upper, size=(SELF_PAIR_SAMPLES, model.nq)):
         hits += _colliding(model, col, convex, pairs, q)
-    keep = hits < ALWAYS_COLLIDING_SHARE * SELF_PAIR_SAMPLES
-    return tuple((int(a), int(b)) for a, b in pairs[keep])
+    pairs = pairs[(hits > 0) & (hits < ALWAYS_COLLIDING_SHARE * SELF_PAIR_SAMPLES)]
+    hullcache.store_array("self_pairs", key, pairs.reshape(-1, 2))
+    return tuple((int(a), int(b)) for a, b in pairs)
+
+
+def _pairs_key(model: pin.Model, col: pin.GeometryModel,
+               convex: Sequence[coal.CollisionGeometry], q0: np.ndarray) -> str:
+    """SHA-256 of what the computed self-collision pairs depend on."""
+    digest = hashlib.sha256(f"self-pairs-v{SELF_PAIR_VERSION}-{SELF_PAIR_SAMPLES}-"
+                            f"{SELF_PAIR_SEED}-{ALWAYS_COLLIDING_SHARE}".encode())
+    arrays = [model.lowerPositionLimit, model.upperPositionLimit, np.asarray(q0, dtype=float),
+              np.asarray(model.parents, dtype=float)]
+    arrays += [m.homogeneous for m in model.jointPlacements]
+    for joint in model.joints:
+        digest.update(joint.shortname().encode())
+        axis = getattr(joint.extract(), "axis", None)
+        if axis is not None:
+            arrays.append(np.asarray(axis, dtype=float))
+    for g, shape in zip(col.geometryObjects, convex, strict=True):
+        arrays += [np.array([g.parentJoint], dtype=float), g.placement.homogeneous,
+                   _shape_signature(shape)]
+    for a in arrays:
+        digest.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return digest.hexdigest()
+
+
+def _shape_signature(shape: coal.CollisionGeometry) -> np.ndarray:
+    if isinstance(shape, coal.ConvexBase):
+        return np.asarray(shape.points(), dtype=float).ravel()
+    shape.computeLocalAABB()
+    return np.array([float(shape.aabb_radius), *np.asarray(shape.aabb_center, dtype=float),
+                     float(shape.getNodeType())])
 
 
 def _colliding(model: pin.Model, col: pin.GeometryModel,

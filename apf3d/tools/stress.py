@@ -35,10 +35,11 @@ from typing import Any
 import numpy as np
 
 from apf3d.exceptions import Apf3dError, InvalidParameter
+from apf3d.robots.robot import EXAMPLE_ROBOTS
 from apf3d.tools.bench import RECHECK_RESOLUTION, map_ordered
 
-#: Robots ``apf3d stress`` knows.
-ROBOTS = ("panda", "ur5", "planar3")
+#: Robots ``apf3d stress`` knows: every robot ``Robot.from_example`` loads.
+ROBOTS = EXAMPLE_ROBOTS
 #: Format tag of STRESS.json.
 FORMAT = "stress/1"
 #: Fraction of problems with an end-effector position goal instead of a joint goal.
@@ -52,7 +53,11 @@ _CONFIG_ATTEMPTS = 200
 #: Obstacle sets drawn before a problem is given up (a robot boxed in at every try).
 _SCENE_ATTEMPTS = 50
 
-# A configuration inside the limits of each robot, to load it through the scene cache.
+#: Random configurations (seed 0) whose end-effector positions give an arm's reach.
+REACH_SAMPLES = 200
+
+# A configuration inside the limits of the first robots (the others use their q0), to load them
+# through the scene cache.
 _HOME = {
     "panda": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
     "ur5": [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
@@ -77,11 +82,34 @@ class Workspace:
     planar: bool = False
 
 
+#: The first robots' workspaces, kept so that their seeds draw the problems they always drew;
+#: every other arm's comes from its reach (:func:`workspace`).
 WORKSPACES = {
     "panda": Workspace((0.0, 0.0, 0.33), 0.25, 0.85, 0.03, 0.12, 6),
     "ur5": Workspace((0.0, 0.0, 0.09), 0.25, 0.85, 0.03, 0.12, 6),
     "planar3": Workspace((0.0, 0.0, 0.0), 0.4, 2.6, 0.05, 0.2, 5, planar=True),
 }
+
+
+def workspace(robot: Any) -> Workspace:
+    """Where obstacles are drawn for ``robot``: :data:`WORKSPACES` for the first robots, else
+    around its shoulder (the origin of its second joint at ``q0``) out to its reach ``R`` (the
+    largest shoulder-to-end-effector distance over :data:`REACH_SAMPLES` random configurations,
+    seed 0): ``r`` in ``[0.3 R, R]``, sizes ``[0.035 R, 0.14 R]``, up to 6 obstacles (the
+    Panda's table in units of its reach)."""
+    if robot.name in WORKSPACES:
+        return WORKSPACES[robot.name]
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, robot.q0)
+    centre = np.array(data.oMi[min(2, robot.model.njoints - 1)].translation)
+    rng = np.random.default_rng(0)
+    samples = rng.uniform(robot.lower, robot.upper, size=(REACH_SAMPLES, robot.nq))
+    reach = max(float(np.linalg.norm(robot.end_effector_position(q) - centre)) for q in samples)
+    x, y, z = (float(v) for v in centre)
+    return Workspace((x, y, z), 0.3 * reach, reach, 0.035 * reach,
+                     0.14 * reach, 6)
 
 
 @dataclass(frozen=True)
@@ -100,9 +128,18 @@ def _robot(name: str) -> Any:
 
     if name not in ROBOTS:
         raise InvalidParameter(f"unknown robot {name!r}; valid: {', '.join(ROBOTS)}")
-    home = _HOME[name]
+    home = _home(name)
     return scene_from_dict({"name": "home", "robot": name, "start": home,
-                            "goal": {"q": home}}).robot
+                            "goal": {"q": home}}, check_collisions=False).robot
+
+
+@functools.lru_cache(maxsize=16)
+def _home(name: str) -> list[float]:
+    if name in _HOME:
+        return _HOME[name]
+    from apf3d.robots.robot import Robot
+
+    return [float(x) for x in Robot.from_example(name).q0]
 
 
 def _unit(rng: np.random.Generator, planar: bool) -> np.ndarray:
@@ -163,9 +200,9 @@ def random_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
     from apf3d.problems.loading import scene_from_dict
 
     robot = _robot(robot_name)
-    ws = WORKSPACES[robot_name]
+    ws = workspace(robot)
     rng = np.random.default_rng([seed, index])
-    home = _HOME[robot_name]
+    home = _home(robot_name)
     for _ in range(_SCENE_ATTEMPTS):
         obstacles = _random_obstacles(rng, ws)
         draft = scene_from_dict({"name": "draft", "robot": robot_name, "start": home,
@@ -330,7 +367,7 @@ def run_stress(
     """Generate ``scenes`` problems, plan them and re-check every success.
 
     Args:
-        robot: ``panda``, ``ur5`` or ``planar3``.
+        robot: one of :data:`ROBOTS`.
         scenes: number of problems.
         seed: seed of the generator (>= 0).
         workers: processes (1: this process); ignored when ``executor`` is given.
@@ -412,4 +449,4 @@ def format_table(report: Mapping[str, Any]) -> str:
 
 __all__ = ["FORMAT", "RECHECK_RESOLUTION", "ROBOTS", "StressCase", "format_table", "generate",
            "path_digest", "random_scene", "recheck", "run_case", "run_stress", "summarize",
-           "to_toml"]
+           "to_toml", "workspace"]

@@ -1,0 +1,156 @@
+"""Every example-robot-data arm by name, the on-disk hull cache, and the arms' shipped scenes."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import coal
+import numpy as np
+import pytest
+
+import apf3d
+from apf3d import FrameNotFound, Robot
+from apf3d.geometry import hullcache, meshes
+from apf3d.robots.robot import example_urdf, find_example_robot_data
+from apf3d.tools import stress
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: name -> (DoF, end-effector frame, self-collision pairs source)
+ARMS = {
+    "ur3": (6, "tool0", "computed"),
+    "ur10": (6, "tool0", "computed"),
+    "xarm7": (7, "link_eef", "srdf"),
+    "z1": (6, "gripperStator", "computed"),
+    "kinova": (6, "j2s6s200_end_effector", "computed"),
+    "so100": (5, "gripper", "computed"),
+    "so101": (5, "gripper_frame_link", "computed"),
+    "baxter": (7, "right_gripper", "srdf"),
+    "tiago": (7, "arm_tool_link", "computed"),
+}
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty hull cache, and a counter of the hulls computed."""
+    monkeypatch.setenv(hullcache.CACHE_ENV, str(tmp_path / "cache"))
+    calls = []
+    original = meshes.convex_hull
+
+    def counting(shape):
+        calls.append(1)
+        return original(shape)
+
+    monkeypatch.setattr(meshes, "convex_hull", counting)
+    return tmp_path / "cache", calls
+
+
+@pytest.mark.parametrize("name", list(ARMS))
+def test_arm_loads_with_its_dof_frame_and_pairs(name):
+    robot = Robot.from_example(name)
+    dof, ee, source = ARMS[name]
+    assert (robot.nq, robot.end_effector, robot.self_pairs_source) == (dof, ee, source)
+    assert robot.check_configuration(robot.q0).shape == (dof,)
+    assert np.all(np.isfinite(robot.end_effector_position(robot.q0)))
+    assert len(robot.distance_shapes) == len(robot.collision_model.geometryObjects) > 0
+    assert robot.self_pairs and all(a < b for a, b in robot.self_pairs)
+
+
+def test_reduced_models_lock_everything_but_the_arm():
+    baxter = Robot.from_example("baxter")
+    assert baxter.joint_names == ("right_s0", "right_s1", "right_e0", "right_e1", "right_w0",
+                                  "right_w1", "right_w2")
+    tiago = Robot.from_example("tiago")
+    assert tiago.joint_names == tuple(f"arm_{k}_joint" for k in range(1, 8))
+
+
+def test_continuous_joints_are_planned_as_revolute_within_their_urdf_limits():
+    kinova = Robot.from_example("kinova")
+    j = kinova.joint_names.index("j2s6s200_joint_1")
+    assert (kinova.lower[j], kinova.upper[j]) == pytest.approx((-2 * np.pi, 2 * np.pi))
+
+
+def test_unknown_planned_joint_names_the_joints():
+    urdf = example_urdf("so100")
+    with pytest.raises(FrameNotFound, match="planned joint 'elbow'.*elbow_flex"):
+        Robot.from_urdf(urdf, package_dirs=[find_example_robot_data()], planned_joints=["elbow"])
+
+
+def test_visual_meshes_are_read_on_first_use():
+    robot = Robot.from_example("so100")
+    assert callable(robot.visual_source)
+    assert robot.visual_model.ngeoms > 0 and robot.visual_model is robot.visual_model
+    assert not callable(robot.visual_source)
+
+
+def test_hulls_come_from_the_cache_the_second_time(cache):
+    folder, calls = cache
+    first = Robot.from_example("xarm7")
+    assert len(calls) == 8 and len(list((folder / "hulls").glob("*.npz"))) == 8
+    second = Robot.from_example("xarm7")
+    assert len(calls) == 8  # no hull computed
+    for a, b in zip(first.distance_shapes, second.distance_shapes, strict=True):
+        assert np.array_equal(np.asarray(a.points()), np.asarray(b.points()))
+        assert a.num_polygons == b.num_polygons
+        assert all(list(a.neighbors(v)) == list(b.neighbors(v)) for v in range(a.num_points))
+
+
+def test_a_corrupt_cache_entry_is_rebuilt(cache):
+    folder, calls = cache
+    Robot.from_example("xarm7")
+    entries = sorted((folder / "hulls").glob("*.npz"))
+    entries[0].write_bytes(b"not an npz file")
+    with np.load(entries[1]) as data:  # right format, tampered points: the checksum fails
+        arrays = dict(data)
+    arrays["points"] = arrays["points"] * 2.0
+    np.savez(entries[1], **arrays)
+    calls.clear()
+    Robot.from_example("xarm7")
+    assert len(calls) == 2
+    calls.clear()
+    Robot.from_example("xarm7")  # rewritten: valid again
+    assert not calls
+
+
+def test_a_stale_entry_is_rebuilt_when_the_mesh_changes(cache, tmp_path):
+    _, calls = cache
+    source = find_example_robot_data() / "example-robot-data" / "robots"
+    mesh = tmp_path / "link.stl"
+    shutil.copy(source / "panda_description/meshes/collision/link1.stl", mesh)
+    loader = coal.MeshLoader()
+    hull_a = hullcache.cached_hull(loader.load(str(mesh), np.ones(3)), mesh, np.ones(3))
+    hullcache.cached_hull(loader.load(str(mesh), np.ones(3)), mesh, np.ones(3))
+    assert len(calls) == 1
+    shutil.copy(source / "panda_description/meshes/collision/link4.stl", mesh)
+    hull_b = hullcache.cached_hull(coal.MeshLoader().load(str(mesh), np.ones(3)), mesh,
+                                   np.ones(3))
+    assert len(calls) == 2
+    assert not np.array_equal(np.asarray(hull_a.points()), np.asarray(hull_b.points()))
+    hullcache.cached_hull(coal.MeshLoader().load(str(mesh), 2 * np.ones(3)), mesh, 2 * np.ones(3))
+    assert len(calls) == 3  # the scale is part of the key
+
+
+def test_an_unwritable_cache_is_skipped(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the cache folder should be")
+    monkeypatch.setenv(hullcache.CACHE_ENV, str(blocker))
+    assert Robot.from_example("so100").nq == 5
+
+
+def test_stress_workspace_scales_with_the_arm():
+    small = stress.workspace(Robot.from_example("so100"))
+    large = stress.workspace(Robot.from_example("ur10"))
+    assert 0 < small.r_min < small.r_max < large.r_max
+    assert small.size_max / small.r_max == pytest.approx(large.size_max / large.r_max)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(ARMS))
+def test_shipped_scene_plans_and_validates(name):
+    scene = apf3d.load_scene(ROOT / "scenes" / f"{name}_clutter.toml")
+    assert scene.robot.name == name
+    result = apf3d.plan(scene)
+    assert result.success and result.validation is not None and result.validation.valid
+    assert np.array_equal(result.path[0], scene.start)
+    assert np.max(np.abs(result.path[-1] - scene.goal.q)) <= 0.01 + 1e-12
