@@ -76,7 +76,7 @@ def _joint_names_of_file(name: str) -> list[str]:
     from apf3d.robots.robot import example_urdf
 
     root = ET.parse(example_urdf(name)).getroot()
-    return [j.get("name", "") for j in root.iter("joint") if j.get("type") != "fixed"]
+    return [j.get("name", "") for j in root.findall("joint") if j.get("type") != "fixed"]
 
 
 def format_rows(rows: Sequence[dict[str, Any]]) -> str:
