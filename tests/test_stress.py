@@ -250,7 +250,7 @@ def test_real_false_successes_are_found(capsys: pytest.CaptureFixture[str]) -> N
     (["--scenes", "0"], r"scenes must be an integer >= 1, got 0"),
     (["--seed", "-1"], r"seed must be an integer >= 0, got -1"),
     (["--workers", "0"], r"workers must be an integer >= 1, got 0"),
-    (["--robot", "kuka"], r"argument --robot: invalid choice: 'kuka'"),
+    (["--robot", "kuka"], r"unknown robot 'kuka'; valid: panda, ur3, ur5"),
     (["--scenes", "x"], r"argument --scenes: invalid int value: 'x'"),
     (["--set", "max_iteration=3"], r"unknown planner option 'max_iteration'"),
     (["--set", "max_iterations"], r"--set expects OPTION=VALUE"),
