@@ -52,3 +52,18 @@ def test_at_the_goal_the_command_is_zero():
     scene = load_scene(SCENES / "panda_table.toml")
     controller = ReactiveController(scene.robot, scene.goal, scene.obstacles)
     np.testing.assert_array_equal(controller.step(scene.goal.q), np.zeros(7))
+
+
+def test_a_depth_scene_runs_closed_loop_without_rebuilding_its_cloud(monkeypatch):
+    scene = load_scene(SCENES / "panda_depth.toml")
+    (camera,) = scene.obstacles
+    assert obstacles_at(scene.obstacles, 1.0)[0] is camera  # static: the same object
+    controller = ReactiveController(scene.robot, scene.goal, scene.obstacles)
+    rebuilt = []
+    distance = controller.field.distance
+    monkeypatch.setattr(distance, "replace_cloud", lambda k, obs: rebuilt.append(k))
+    reached, clearances, _ = _run(scene)
+    assert reached and np.all(clearances > 0.0)
+    for k in range(5):
+        controller.step(scene.start, obstacles_at(scene.obstacles, k * 0.01))
+    assert rebuilt == []

@@ -98,9 +98,15 @@ class ReactiveController:
 
 
 def obstacles_at(obstacles: Sequence[Obstacle], t: float) -> list[Obstacle]:
-    """The obstacles placed where their motion puts them at time ``t`` (s), as static ones."""
+    """The obstacles placed where their motion puts them at time ``t`` (s), as static ones.
+
+    Static obstacles are returned as they are (the same objects), so a controller fed this list
+    every period keeps their query structures (a point cloud's tree is not rebuilt)."""
     out = []
     for obs in obstacles:
+        if not obs.is_moving:
+            out.append(obs)
+            continue
         pose = obs.placement_at(t)
         quat = _quaternion_xyzw(pose.rotation)
         out.append(dataclasses.replace(obs, position=np.array(pose.translation),
