@@ -9,6 +9,7 @@ unreachable proxy, so the pages can only render if they are truly self-contained
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -200,3 +201,22 @@ def test_planned_replay_shows_the_robot_moving(result_shots, name):
     assert changed.mean() > 0.015, f"{name}: start and end differ in {changed.mean():.1%}"
     rows, _ = np.nonzero(changed)
     assert np.ptp(rows) / HEIGHT > 0.1, f"{name}: only a speck changed"
+
+
+# --------------------------------------------------------------------------- point clouds
+
+
+def test_cloud_replay_draws_the_points(browser, tmp_path):
+    """The depth scene's replay renders, and its cloud shows: the same replay without the
+    cloud differs in a real share of the picture."""
+    scene = load_scene(SCENES / "panda_depth.toml")
+    result = plan(scene)
+    with_cloud = viz.record_html(result, scene, tmp_path / "cloud.html")
+    without = viz.record_html(result, dataclasses.replace(scene, obstacles=()),
+                              tmp_path / "bare.html")
+    jobs = {name: (f"{html.resolve().as_uri()}#t=0&controls=0", 1000)
+            for name, html in (("cloud", with_cloud), ("bare", without))}
+    images = screenshots(browser, tmp_path, jobs)
+    check_framing("cloud", images["cloud"])
+    changed = np.abs(images["cloud"] - images["bare"]).max(axis=2) > 0.05
+    assert changed.mean() > 0.02, f"the cloud changes only {changed.mean():.1%} of the pixels"

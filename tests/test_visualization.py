@@ -8,6 +8,7 @@ import json
 import re
 import struct
 import subprocess
+import sys
 import sysconfig
 import time
 from pathlib import Path
@@ -19,8 +20,9 @@ import pytest
 import umsgpack
 from conftest import SCENES
 
-from apf3d import load_scene, plan
+from apf3d import Obstacle, load_scene, plan
 from apf3d.exceptions import DimensionMismatch, FrameNotFound, InvalidParameter
+from apf3d.geometry.surface import box_surface
 from apf3d.viz import live
 from apf3d.viz import replay as viz
 
@@ -547,3 +549,73 @@ def test_floor_under_the_base_and_a_legend(panda_replay, panda_models, tmp_path)
     bare = out.read_text()
     assert "/meshcat/apf3d/floor" not in [c.get("path") for c in commands(bare)]
     assert 'id="apf3d-legend"' not in bare  # nothing drawn that needs a key
+
+
+# --------------------------------------------------------------------------- point clouds
+
+
+def cloud_points(text: str) -> dict[str, np.ndarray]:
+    """The drawn points (N, 3) of each cloud node of a replay."""
+    out = {}
+    for c in commands(text):
+        if c["type"] == "set_object" and c["path"].startswith("/meshcat/apf3d/clouds/"):
+            assert c["object"]["object"]["type"] == "Points"
+            position = c["object"]["geometries"][0]["data"]["attributes"]["position"]
+            out[c["path"]] = floats(position["array"]).reshape(-1, 3)
+    return out
+
+
+def test_replay_of_the_depth_scene_draws_its_cloud(tmp_path):
+    scene = load_scene(SCENES / "panda_depth.toml")
+    (camera,) = scene.obstacles
+    out = viz.record_html(plan(scene), scene, tmp_path / "depth.html")
+    (drawn,) = cloud_points(out.read_text()).values()
+    assert list(cloud_points(out.read_text())) == ["/meshcat/apf3d/clouds/camera"]
+    assert 1000 < len(drawn) <= viz.MAX_CLOUD_POINTS < len(camera.points)  # downsampled
+    lo, hi = camera.points.min(axis=0), camera.points.max(axis=0)
+    assert np.all(drawn >= lo - 1e-6) and np.all(drawn <= hi + 1e-6)  # voxel centroids
+
+
+def test_small_cloud_is_drawn_whole_and_obstacles_stay(tmp_path):
+    base = load_scene(SCENES / "panda_table.toml")
+    table, ball = base.obstacles
+    pts = np.random.default_rng(3).uniform(-1.0, 1.0, (500, 3)) * table.half_extents \
+        + table.position
+    cloud = Obstacle.point_cloud(pts, name=EVIL)
+    scene = dataclasses.replace(base, obstacles=(cloud, ball))
+    text = viz.show_scene(scene, tmp_path / "small.html").read_text()
+    (drawn,) = cloud_points(text).values()
+    np.testing.assert_allclose(drawn, pts.astype(np.float32))
+    assert EVIL not in text
+    objects = {c["path"] for c in commands(text) if c["type"] == "set_object"}
+    assert "/meshcat/apf3d/obstacles/ball" in objects  # the primitives are drawn as before
+
+
+def test_replay_of_a_100k_point_scene(tmp_path):
+    """The table of panda_table as a 100k-point scan: at most MAX_CLOUD_POINTS drawn; the
+    replay grows by less than 300 kB over the same replay with the primitive table (measured
+    1.25 MB against 1.08 MB: README)."""
+    base = load_scene(SCENES / "panda_table.toml")
+    table, ball = base.obstacles
+    pts = box_surface(table.half_extents, 0.00465) + table.position
+    assert len(pts) >= 100_000
+    scene = dataclasses.replace(base, obstacles=(Obstacle.point_cloud(pts, name="scan"), ball))
+    result = plan(scene)
+    assert result.success
+    out = viz.record_html(result, scene, tmp_path / "scan.html")
+    (drawn,) = cloud_points(out.read_text()).values()
+    assert 1000 < len(drawn) <= viz.MAX_CLOUD_POINTS
+    primitive = viz.record_html(result, base, tmp_path / "primitive.html")
+    assert out.stat().st_size - primitive.stat().st_size < 300_000
+    assert out.stat().st_size < 2_000_000
+
+
+def test_cli_plan_html_of_the_depth_scene(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "apf3d.cli", "plan",
+                           str(SCENES / "panda_depth.toml"), "--html", "depth.html"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "success: True" in done.stdout
+    text = (tmp_path / "depth.html").read_text()
+    assert "<title>apf3d: panda_depth (panda, success)</title>" in text
+    assert list(cloud_points(text)) == ["/meshcat/apf3d/clouds/camera"]
