@@ -30,6 +30,8 @@ import pinocchio as pin
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import check_path, dense_samples, step_counts
+from apf3d.geometry.pointcloud import PointCloud
+from apf3d.geometry.shapes import bounding_capsule
 from apf3d.result import Collision, Validation
 from apf3d.robots.robot import LIMIT_TOLERANCE as LIMIT_TOLERANCE  # the limits' slack
 from apf3d.robots.robot import Robot
@@ -208,17 +210,27 @@ class _LinkCheck:
 
     hull: coal.CollisionGeometry
     mesh: coal.CollisionGeometry | None
+    capsule: tuple[np.ndarray, np.ndarray, float]
 
     @classmethod
     def of(cls, exact: coal.CollisionGeometry, hull: coal.CollisionGeometry) -> _LinkCheck:
-        return cls(hull, exact if isinstance(exact, coal.BVHModelBase) else None)
+        return cls(hull, exact if isinstance(exact, coal.BVHModelBase) else None,
+                   bounding_capsule(hull))
 
     def touches(self, obstacle: Obstacle, rot: np.ndarray, trans: np.ndarray) -> bool:
-        """Whether a point's ball of the cloud ``obstacle`` touches the link at (rot, trans)."""
+        """Whether a point's ball of the cloud ``obstacle`` touches the link at (rot, trans):
+        the points within the link's bounding capsule (which contains the hull) plus the point
+        radius, then those whose ball comes within the hull (exact), then the mesh."""
         cloud = obstacle.cloud
-        idx, dist = cloud.within(self.hull, (rot, trans), 0.0)
-        if not len(idx):
+        a, b, radius = self.capsule
+        near = cloud.points_within_capsule(rot @ a + trans, rot @ b + trans, radius)
+        if not len(near):
             return False
+        points = np.asarray(obstacle.points)[near]
+        sub, dist = PointCloud(points, cloud.point_radius).within(self.hull, (rot, trans), 0.0)
+        if not len(sub):
+            return False
+        idx = near[sub]
         if self.mesh is None:
             return True
         ball = coal.Sphere(max(cloud.point_radius, 1e-12))
