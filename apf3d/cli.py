@@ -72,6 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
                         "the same-named problem: one problem-set file per benched file, in the "
                         "same order, or one directory holding files of the same names; a path "
                         "that touches them is a false success")
+    _add_run_options(b, "BENCH")
+
+    sw = sub.add_parser("sweep", help="run the cross product of planner option values on the "
+                                      "same problems: one comparison table and a plot")
+    sw.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
+    sw.add_argument("--planner", default="apf", choices=["apf", "hybrid", "rrtconnect"])
+    sw.add_argument("--grid", action="append", default=[], metavar="OPTION=V1,V2,...",
+                    help="values of one planner option (repeatable; the cross product runs)")
+    sw.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
+                    help="an option held fixed in every setting")
+    sw.add_argument("--workers", type=int, default=1)
+    sw.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
+    sw.add_argument("--every", type=int, default=1, help="run every k-th problem")
+    sw.add_argument("--out", default="SWEEP.json",
+                    help="write SWEEP.json, the table (SWEEP.txt) and the journal (SWEEP.jsonl)")
+    sw.add_argument("--plot", help="PNG of the comparison (default: beside --out; needs "
+                                   "matplotlib: apf3d[plot])")
+    _add_run_options(sw, "SWEEP")
 
     c = sub.add_parser("cloudify", help="turn a problem set's obstacles into point clouds "
                                         "sampled on their surfaces")
@@ -141,6 +159,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_run_options(p: argparse.ArgumentParser, name: str) -> None:
+    """Where the problems run, the journal and the progress bar (bench and sweep)."""
+    p.add_argument("--executor", default="process", choices=["process", "dask", "ray"],
+                   help="process: a local process pool of --workers (1: this process); dask "
+                        "or ray: a cluster (apf3d[dask], apf3d[ray])")
+    p.add_argument("--address", default=None,
+                   help="the dask scheduler (tcp://HOST:8786) or ray head (HOST:PORT); 'local' "
+                        "(the default) starts a local cluster of --workers on loopback")
+    p.add_argument("--resume", action="store_true",
+                   help=f"skip the problems already in {name}.jsonl (beside --out)")
+    p.add_argument("--progress", action="store_true",
+                   help="show the progress bar even when stderr is not a terminal")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``apf3d`` console script."""
     args = build_parser().parse_args(argv)
@@ -153,7 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().print_help()
         sys.stderr.write("apf3d: error: a command is required (plan, bench, profile, ...)\n")
         return EXIT_INVALID
-    handlers = {"plan": _plan, "bench": _bench, "bench-trajectory": _bench_trajectory,
+    handlers = {"plan": _plan, "bench": _bench, "sweep": _sweep,
+                "bench-trajectory": _bench_trajectory,
                 "profile": _profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
                 "stress": _stress, "cloudify": _cloudify, "arms": _arms}
@@ -197,11 +230,12 @@ def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
 
 #: The optional modules: import name -> (distribution, the apf3d extra that installs it).
 _OPTIONAL = {"toppra": ("toppra", "trajectory"), "matplotlib": ("matplotlib", "plot"),
-             "ompl.geometric": ("ompl", "ompl"), "yaml": ("pyyaml", "mbm")}
+             "ompl.geometric": ("ompl", "ompl"), "yaml": ("pyyaml", "mbm"),
+             "distributed": ("dask[distributed]", "dask"), "ray": ("ray", "ray")}
 #: The modules holding the planner's numba kernels (compiled on first use, cached on disk).
 _KERNEL_MODULES = ("apf3d.geometry.kinematics", "apf3d.geometry.gjk", "apf3d.collision.distance",
                    "apf3d.planning.fields", "apf3d.planning.potential")
-_PLANNING_COMMANDS = {"plan", "bench", "profile", "figure", "stress"}
+_PLANNING_COMMANDS = {"plan", "bench", "sweep", "profile", "figure", "stress"}
 #: The figure kinds that draw the z = 0 plane of the planar arm (the others work for any arm).
 _PLANAR_KINDS = ("run", "potentials")
 
@@ -241,6 +275,9 @@ def _needed_modules(args: argparse.Namespace) -> list[tuple[str, str]]:
         planners = {p.strip() for p in args.planner.split(",")}
         needs += [("ompl.geometric", f"--planner {p}") for p in ("hybrid", "rrtconnect")
                   if p in planners][:1]
+    if args.command in ("bench", "sweep") and args.executor != "process":
+        needs.append(("distributed" if args.executor == "dask" else "ray",
+                      f"--executor {args.executor}"))
     return needs
 
 
@@ -258,7 +295,8 @@ def _require(module: str, option: str) -> None:
 
 def _output_paths(args: argparse.Namespace) -> list[str]:
     """The files this command will write, as the user gave them."""
-    names = {"plan": ("out", "html", "plot", "trajectory"), "show": ("html",)}
+    names = {"plan": ("out", "html", "plot", "trajectory"), "show": ("html",),
+             "sweep": ("out", "plot")}
     paths = [getattr(args, name, None) for name in names.get(args.command, ("out",))]
     return [p for p in paths if p is not None]
 
@@ -368,8 +406,10 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    import time
+
     from apf3d.result import write_json_atomic
-    from apf3d.tools import bench
+    from apf3d.tools import bench, executors
 
     planners = [p.strip() for p in args.planner.split(",") if p.strip()]
     for p in planners:
@@ -380,20 +420,85 @@ def _bench(args: argparse.Namespace) -> int:
     options = _parse_sets(args.set)
     out: dict[str, Any] = {"planners": planners, "runs": {}}
     verify = bench.pair_originals(args.files, args.verify_against)
-    for planner in planners:
-        tasks = _select(bench.list_tasks(args.files, planner, options, verify), args.limit,
-                        args.every)
-        with bench.make_executor(args.workers) or contextlib.nullcontext() as ex:
-            problems = bench.run_benchmark(tasks, ex, bench.progress_bar())
-        summary = bench.summarize(problems, args.split)
-        print(bench.format_table(summary, planner))
-        out["runs"][planner] = {"problems": problems, "summary": summary}
+    workers: dict[int, int] = {}
+    t0 = time.perf_counter()
+    with _journal(args) as journal, executors.open_pool(_pool_spec(args)) as pool:
+        for planner in planners:
+            tasks = _select(bench.list_tasks(args.files, planner, options, verify), args.limit,
+                            args.every)
+            problems = bench.run_benchmark(tasks, pool, bench.progress_bar(force=args.progress),
+                                           journal, workers)
+            summary = bench.summarize(problems, args.split)
+            print(bench.format_table(summary, planner))
+            out["runs"][planner] = {"problems": problems, "summary": summary}
+    _say_run(args, time.perf_counter() - t0, workers)
     if len(planners) > 1:
         print(bench.format_comparison(out["runs"]))
     if args.out:
         first = out["runs"][planners[0]]
         write_json_atomic(args.out, {"planner": planners[0], "problems": first["problems"],
                                      "summary": first["summary"], "runs": out["runs"]})
+    crashes = sum(r["summary"]["all"]["crashes"] for r in out["runs"].values())
+    return EXIT_UNSOLVED if crashes else EXIT_OK
+
+
+def _pool_spec(args: argparse.Namespace) -> Any:
+    from apf3d.tools.executors import PoolSpec
+
+    return PoolSpec(args.executor, args.workers, args.address)
+
+
+def _journal(args: argparse.Namespace) -> Any:
+    """The journal beside --out (none without --out, or for a device such as /dev/null)."""
+    from apf3d.exceptions import InvalidParameter
+    from apf3d.tools.journal import Journal, journal_path
+
+    if not args.out or (os.path.exists(args.out) and not os.path.isfile(args.out)):
+        if args.resume:
+            raise InvalidParameter("--resume needs --out (the journal is kept beside it)")
+        return contextlib.nullcontext(None)
+    path = journal_path(args.out)
+    journal = Journal(path, resume=args.resume)
+    if journal.earlier:
+        sys.stderr.write(f"apf3d: {path} held {journal.earlier} results of an earlier run: "
+                         "starting over (--resume continues a run)\n")
+    elif args.resume:
+        sys.stderr.write(f"apf3d: resuming: {len(journal.done)} results in {path}\n")
+    return journal
+
+
+def _say_run(args: argparse.Namespace, wall_s: float, workers: dict[int, int]) -> None:
+    """Wall time, and how many robot models each worker process loaded, on stderr."""
+    where = ("this process" if args.executor == "process" and args.workers == 1 else
+             f"{args.executor} ({args.workers} workers)")
+    loads = sorted(workers.values())
+    sys.stderr.write(f"wall time: {wall_s:.1f} s on {where}; robot models loaded per worker "
+                     f"process: {loads} ({len(loads)} processes)\n")
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from apf3d.result import write_json_atomic, write_text_atomic
+    from apf3d.tools import bench, executors, sweep
+
+    grid = sweep.parse_grid(args.grid)
+    with _journal(args) as journal, executors.open_pool(_pool_spec(args)) as pool:
+        report = sweep.run_sweep(args.files, args.planner, grid, _parse_sets(args.set),
+                                 lambda t: _select(t, args.limit, args.every), pool,
+                                 bench.progress_bar(force=args.progress), journal)
+    table = sweep.format_sweep(report)
+    print(table)
+    write_json_atomic(args.out, report)
+    write_text_atomic(Path(args.out).with_suffix(".txt"), table + "\n")
+    plot = args.plot or str(Path(args.out).with_suffix(".png"))
+    try:
+        importlib.import_module("matplotlib")
+    except ImportError:
+        print("no plot: matplotlib is not installed (pip install 'apf3d[plot]')")
+    else:
+        from apf3d.viz.plots import plot_sweep
+
+        plot_sweep(report, plot)
+        print(f"plot: {plot}")
     return EXIT_OK
 
 

@@ -114,7 +114,7 @@ def test_thread_pool_gives_the_same_results(files: list[Path],
     assert [p["status"] for p in threaded] == [p["status"] for p in serial]
     assert [p["iterations"] for p in threaded] == [p["iterations"] for p in serial]
     assert [p["path"] for p in threaded] == [p["path"] for p in serial]
-    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert calls == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]
 
 
 def test_serial_progress(files: list[Path]) -> None:
@@ -122,7 +122,7 @@ def test_serial_progress(files: list[Path]) -> None:
     tasks = bench.list_tasks(files)[2:]  # the invalid problem and the scene
     results = bench.run_benchmark(tasks, None, lambda d, t: calls.append((d, t)))
     assert [p["status"] for p in results] == ["INVALID", "REACHED"]
-    assert calls == [(1, 2), (2, 2)]
+    assert calls == [(0, 2), (1, 2), (2, 2)]
     assert bench.run_benchmark([]) == []
 
 
@@ -211,21 +211,28 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_progress_bar() -> None:
+def test_progress_bar_shows_the_rate_and_the_time_left() -> None:
     out = _Tty()
     show = bench.progress_bar(out)
-    show(1, 2)
-    show(2, 2)
-    assert out.getvalue() == f"\r[{'#' * 15}{'.' * 15}] 1/2\r[{'#' * 30}] 2/2\n"
+    for done in range(4):
+        show(done, 3)
+    text = out.getvalue()
+    assert "3/3" in text and "problem/s" in text  # the rate
+    assert "<00:00" in text  # the time left
+    assert text.count("\n") <= 1  # redrawn in place, closed once
 
 
-def test_progress_bar_off_a_terminal_prints_tenths() -> None:
+def test_progress_bar_off_a_terminal_unless_asked() -> None:
     out = io.StringIO()
     show = bench.progress_bar(out)
-    for done in range(1, 101):
-        show(done, 100)
-    lines = out.getvalue().splitlines()
-    assert len(lines) == 10 and lines[-1].endswith("100/100")
+    for done in range(0, 11):
+        show(done, 10)
+    assert out.getvalue() == ""
+    forced = io.StringIO()
+    show = bench.progress_bar(forced, force=True)
+    for done in range(2, 11):  # a resumed run starts at 2
+        show(done, 10)
+    assert "10/10" in forced.getvalue()
 
 
 def test_make_executor() -> None:

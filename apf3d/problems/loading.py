@@ -261,6 +261,12 @@ def _cached_robot(key: str) -> Robot:
     return Robot.from_example(spec["name"], locked_joints=locked)
 
 
+def robot_loads() -> int:
+    """How many robot models this process has built (the robot cache's misses): a benchmark
+    worker builds each robot once, however many problems it runs."""
+    return _cached_robot.cache_info().misses
+
+
 def _robot(ctx: _Ctx, spec: Any, key: str) -> Robot:
     if isinstance(spec, str):
         spec = {"name": spec}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import functools
+import os
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -22,7 +23,9 @@ from typing import Any, TextIO
 import numpy as np
 
 from apf3d.exceptions import Apf3dError
-from apf3d.problems.loading import load_any
+from apf3d.problems.loading import load_any, robot_loads
+from apf3d.tools.executors import Pool, stream
+from apf3d.tools.journal import Journal, task_key
 
 PLANNERS = ("apf", "hybrid", "rrtconnect")
 
@@ -176,31 +179,76 @@ def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
 
 def run_benchmark(
     tasks: Sequence[Task],
-    executor: cf.Executor | None = None,
+    executor: cf.Executor | Pool | None = None,
     progress: Callable[[int, int], None] | None = None,
+    journal: Journal | None = None,
+    workers: dict[int, int] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the tasks (in order of the result list), optionally on an executor."""
-    return map_ordered(run_task, tasks, executor, progress)
+    """Run the tasks (results in task order), optionally on an executor.
+
+    Args:
+        tasks: the problems.
+        executor: a ``concurrent.futures.Executor`` or a :class:`~apf3d.tools.executors.Pool`
+            (which also survives dead workers); ``None`` runs in this process.
+        progress: called with (done, total): once before the first result, then per result.
+        journal: skip the problems it holds (``--resume``) and append each new result to it.
+        workers: filled with worker pid -> robot models that worker has loaded.
+    """
+    pool = executor if isinstance(executor, Pool) or executor is None else Pool(executor)
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    keys = [task_key(t.file, t.index, t.planner, dict(t.options), t.verify) for t in tasks]
+    if journal is not None:
+        results = [journal.done.get(k) for k in keys]
+    todo = [i for i, r in enumerate(results) if r is None]
+    done = len(tasks) - len(todo)
+    if progress:
+        progress(done, len(tasks))
+    for j, (row, pid, loads) in stream(run_task_on_worker, [tasks[i] for i in todo], pool,
+                                       _crash_on_worker):
+        i = todo[j]
+        results[i] = row
+        if journal is not None:
+            journal.append(keys[i], row)
+        if workers is not None and pid:
+            workers[pid] = max(loads, workers.get(pid, 0))
+        done += 1
+        if progress:
+            progress(done, len(tasks))
+    return [r for r in results if r is not None]
+
+
+def run_task_on_worker(task: Task) -> tuple[dict[str, Any], int, int]:
+    """:func:`run_task`, with the worker's pid and how many robot models it has loaded."""
+    return run_task(task), os.getpid(), robot_loads()
+
+
+def crash_row(task: Task, error: str) -> dict[str, Any]:
+    """The row of a problem whose worker died twice: status ``CRASH``, not solved."""
+    return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
+            "index": task.index, "status": "CRASH", "success": False, "error": error,
+            "planning_time_s": None, "iterations": 0, "path": []}
+
+
+def _crash_on_worker(task: Task, error: str) -> tuple[dict[str, Any], int, int]:
+    return crash_row(task, error), 0, 0
 
 
 def map_ordered(fn: Callable[[Any], Any], items: Sequence[Any],
                 executor: cf.Executor | None = None,
                 progress: Callable[[int, int], None] | None = None) -> list[Any]:
     """``[fn(x) for x in items]``, in order, in this process or on an executor, reporting
-    progress as results come in."""
+    progress as results come in (a dead worker raises, as the executor does)."""
     results: list[Any] = [None] * len(items)
-    if executor is None:
-        for i, item in enumerate(items):
-            results[i] = fn(item)
-            if progress:
-                progress(i + 1, len(items))
-        return results
-    futures = {executor.submit(fn, item): i for i, item in enumerate(items)}
-    for done, fut in enumerate(cf.as_completed(futures), 1):
-        results[futures[fut]] = fut.result()
+    pool = None if executor is None else Pool(executor)
+    for done, (i, result) in enumerate(stream(fn, items, pool, _no_crash), 1):
+        results[i] = result
         if progress:
             progress(done, len(items))
     return results
+
+
+def _no_crash(item: Any, error: str) -> Any:
+    raise RuntimeError(f"a worker died running {item!r}: {error}")
 
 
 def summarize(problems: Iterable[dict[str, Any]], split: int = 0) -> dict[str, dict[str, Any]]:
@@ -229,6 +277,7 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
         "problems": len(items), "invalid": len(items) - len(valid), "solved": len(solved),
         "solved_pct": 100.0 * len(solved) / len(valid) if valid else 0.0,
         "false_successes": sum(1 for p in valid if p.get("false_success")),
+        "crashes": sum(1 for p in valid if p["status"] == "CRASH"),
         "reached_but_colliding": sum(1 for p in valid
                                      if p["status"] == "REACHED" and not p["success"]),
         "median_time_s": float(np.median(times)) if times.size else None,
@@ -284,20 +333,28 @@ def _num(x: float | None, digits: int) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def progress_bar(stream: TextIO | None = None) -> Callable[[int, int], None]:
-    """A text progress bar on ``stream`` (default: the current ``sys.stderr``); redrawn in place
-    on a terminal, else printed at every tenth of the way."""
+def progress_bar(stream: TextIO | None = None, force: bool = False,
+                 unit: str = "problem") -> Callable[[int, int], None]:
+    """A tqdm progress bar on ``stream`` (default: the current ``sys.stderr``) that moves as
+    results arrive and shows the rate and the time left; off when the stream is not a
+    terminal, unless ``force``. Call it with (done, total); it closes itself at done == total.
+    """
+    from tqdm import tqdm
+
+    state: dict[str, Any] = {}
 
     def show(done: int, total: int) -> None:
         out = stream if stream is not None else sys.stderr
-        tty = out.isatty()
-        if not tty and done != total and done % max(1, total // 10):
-            return
-        width = 30
-        filled = int(width * done / max(total, 1))
-        out.write(f"{chr(13) if tty else ''}[{'#' * filled}{'.' * (width - filled)}] "
-                  f"{done}/{total}{'' if tty and done != total else chr(10)}")
-        out.flush()
+        bar = state.get("bar")
+        if bar is None:
+            if not (force or out.isatty()):
+                return
+            bar = state["bar"] = tqdm(total=total, initial=done, file=out, unit=unit,
+                                      dynamic_ncols=True, mininterval=0.2, smoothing=0.1)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+            state.clear()
 
     return show
 

@@ -574,6 +574,30 @@ def plot_potential_surfaces(scene: Scene, out: str | os.PathLike[str] | None = N
     return _save(fig, out)
 
 
+def plot_sweep(report: dict[str, Any], out: str | os.PathLike[str] | None = None) -> Any:
+    """The ``apf3d sweep`` comparison: solved % (left) and median / p95 planning time (right)
+    per setting of a SWEEP.json document (``report["settings"]``)."""
+    plt = _pyplot()
+    rows = report["settings"]
+    labels = [s["label"].replace(" ", "\n") for s in rows]
+    x = np.arange(len(rows))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(max(8.0, 1.6 * len(rows)), 4.2))
+    left.bar(x, [s["summary"]["solved_pct"] for s in rows], color="tab:green")
+    left.set_ylabel("solved %")
+    left.set_ylim(0, 105)
+    ms = [[np.nan if s["summary"][k] is None else 1000 * s["summary"][k] for s in rows]
+          for k in ("median_time_s", "p95_time_s")]
+    right.bar(x - 0.2, ms[0], width=0.4, label="median")
+    right.bar(x + 0.2, ms[1], width=0.4, label="p95")
+    right.set_ylabel("planning time of the solved problems (ms)")
+    right.legend()
+    for ax in (left, right):
+        ax.set_xticks(x, labels, fontsize=7)
+    fig.suptitle(f"apf3d sweep: {report['planner']}")
+    fig.tight_layout()
+    return _save(fig, out)
+
+
 __all__ = ["FREE", "OBSTACLE", "SELF_COLLISION", "CSpaceMap", "PotentialGrid", "cspace_map",
            "event_rows", "plot_cspace_map", "plot_planar_run", "plot_potential_surfaces",
-           "plot_result", "potential_grid"]
+           "plot_result", "plot_sweep", "potential_grid"]
