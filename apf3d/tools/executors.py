@@ -25,6 +25,9 @@ import collections
 import concurrent.futures as cf
 import contextlib
 import logging
+import os
+import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -107,7 +110,8 @@ def open_pool(spec: PoolSpec) -> Iterator[Pool]:
             return
 
         def make() -> cf.Executor:
-            return cf.ProcessPoolExecutor(max_workers=spec.workers)
+            return cf.ProcessPoolExecutor(max_workers=spec.workers, initializer=die_with_parent,
+                                          initargs=(os.getpid(),))
 
         pool = Pool(make(), window=2 * spec.workers, rebuild=make)
         try:
@@ -166,6 +170,20 @@ class RayExecutor(cf.Executor):
         if fn not in self._remote:
             self._remote[fn] = ray.remote(max_retries=1, retry_exceptions=False)(fn)
         return self._remote[fn].remote(*args, **kwargs).future()
+
+
+def die_with_parent(parent: int) -> None:
+    """In a pool worker: exit when the process that started the pool dies (``kill -9`` of
+    ``apf3d bench`` leaves no orphan workers). Linux only (``PR_SET_PDEATHSIG``); a no-op
+    elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # it died before prctl took effect
+        os._exit(1)
 
 
 def worker_lost(exc: BaseException) -> bool:
@@ -257,5 +275,5 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
 
 
-__all__ = ["EXECUTORS", "Pool", "PoolSpec", "RayExecutor", "open_pool", "require", "stream",
-           "worker_lost"]
+__all__ = ["EXECUTORS", "Pool", "PoolSpec", "RayExecutor", "die_with_parent", "open_pool",
+           "require", "stream", "worker_lost"]
