@@ -579,7 +579,8 @@ def plot_sweep(report: dict[str, Any], out: str | os.PathLike[str] | None = None
     per setting of a SWEEP.json document (``report["settings"]``)."""
     plt = _pyplot()
     rows = report["settings"]
-    labels = [s["label"].replace(" ", "\n") for s in rows]
+    names = list(rows[0]["options"]) if rows else []
+    labels = ["\n".join(str(s["options"].get(k)) for k in names) for s in rows]
     x = np.arange(len(rows))
     fig, (left, right) = plt.subplots(1, 2, figsize=(max(8.0, 1.6 * len(rows)), 4.2))
     left.bar(x, [s["summary"]["solved_pct"] for s in rows], color="tab:green")
@@ -592,7 +593,8 @@ def plot_sweep(report: dict[str, Any], out: str | os.PathLike[str] | None = None
     right.set_ylabel("planning time of the solved problems (ms)")
     right.legend()
     for ax in (left, right):
-        ax.set_xticks(x, labels, fontsize=7)
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.set_xlabel(" / ".join(names))
     fig.suptitle(f"apf3d sweep: {report['planner']}")
     fig.tight_layout()
     return _save(fig, out)
