@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--seed", type=int, default=0, help="generator seed (>= 0)")
     st.add_argument("--workers", type=int, default=1, help="processes")
     st.add_argument("--out", help="write STRESS.json")
+    st.add_argument("--progress", action="store_true",
+                    help="show the progress bar even when stderr is not a terminal")
     st.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
                     help="override a planner option (repeatable), e.g. --set max_iterations=300")
 
@@ -624,7 +626,8 @@ def _stress(args: argparse.Namespace) -> int:
     from apf3d.tools.bench import progress_bar
 
     report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,
-                               options=_parse_sets(args.set), progress=progress_bar())
+                               options=_parse_sets(args.set),
+                               progress=progress_bar(force=args.progress, unit="scene"))
     print(stress.format_table(report))
     if args.out:
         write_json_atomic(args.out, report)

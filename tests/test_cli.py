@@ -197,7 +197,7 @@ CRASHES: list[tuple[str, list[str], str, str]] = [
 OK_RUNS: dict[str, list[str]] = {
     "plan": ["plan", str(TABLE), "--out", "R.json"],
     "unsolved": ["plan", str(GAP), "--set", "max_iterations=1", "--out", "U.json"],
-    "bench1": ["bench", "tiny.json", "side_step.toml", "--out", "B1.json"],
+    "bench1": ["bench", "tiny.json", "side_step.toml", "--out", "B1.json", "--progress"],
     "bench2": ["bench", "tiny.json", "side_step.toml", "--workers", "2", "--out", "B2.json"],
     "profile": ["profile", "--robot", "panda", "--obstacles", "3", "--samples", "5",
                 "--out", "P.json"],
@@ -342,7 +342,8 @@ def test_bench_table_and_json(cli: tuple[Path, dict[str, Run]]) -> None:
     assert rows["tiny"][:5] == ["apf", "tiny", "1/1", "100%", "1"]  # the invalid one apart
     assert rows["side_step"][:5] == ["apf", "side_step", "1/1", "100%", "0"]
     assert rows["all"][:5] == ["apf", "all", "2/2", "100%", "1"]
-    assert "3/3" in run.stderr  # the progress bar
+    assert "3/3" in run.stderr and "problem/s" in run.stderr  # --progress: on off a terminal
+    assert "wall time: " in run.stderr.splitlines()[-1]
 
     data = json.loads((root / "B1.json").read_text())
     assert {"planner", "problems", "summary"} <= set(data)

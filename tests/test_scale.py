@@ -223,7 +223,8 @@ def _wait_for_lines(path: Path, n: int, proc: subprocess.Popen[bytes]) -> None:
         if path.exists() and path.read_text().count("\n") >= n:
             return
         time.sleep(0.05)
-    raise AssertionError(f"{path} never got {n} lines (exit {proc.poll()})")
+    err = proc.stderr.read().decode() if proc.stderr and proc.poll() is not None else ""
+    raise AssertionError(f"{path} never got {n} lines (exit {proc.poll()}): {err}")
 
 
 @pytest.fixture()
@@ -269,7 +270,9 @@ def test_kill_a_pool_worker_of_the_bench_command(four_files: list[Path],
     os.kill(children[0].pid, signal.SIGKILL)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err.decode()
-    assert bench_json(out) == strip(serial[:6]) * 4
+    rows = bench_json(out)
+    assert [r["status"] for r in rows] == [r["status"] for r in serial[:6]] * 4, err.decode()
+    assert rows == strip(serial[:6]) * 4
 
 
 # --------------------------------------------------------------------- sweep

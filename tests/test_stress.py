@@ -197,7 +197,7 @@ def test_cli_stress_table_json_and_exit_codes(tmp_path: Path, capsys: pytest.Cap
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "STRESS.json"
     args = ["stress", "--robot", "planar3", "--scenes", "24", "--seed", "3",
-            "--set", "max_iterations=150", "--out", str(out)]
+            "--set", "max_iterations=150", "--out", str(out), "--progress"]
     assert main(args) == 0
     text = capsys.readouterr()
     lines = text.out.splitlines()
@@ -205,7 +205,7 @@ def test_cli_stress_table_json_and_exit_codes(tmp_path: Path, capsys: pytest.Cap
                                 "unsolved", "invalid", "crashes"]
     row = lines[2].split()
     assert row[:3] == ["planar3", "3", "24"] and row[5:] == ["0", row[6], "0", "0"]
-    assert "24/24" in text.err  # the progress bar
+    assert "24/24" in text.err  # the progress bar (--progress: on off a terminal)
     doc = json.loads(out.read_text())
     assert doc["format"] == "stress/1" and doc["robot"] == "planar3" and doc["seed"] == 3
     assert doc["options"] == {"max_iterations": 150}
