@@ -237,12 +237,13 @@ def test_core_dependencies_are_only_what_the_core_imports() -> None:
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     core = {re.split(r"[<>=!~ \[]", d, maxsplit=1)[0] for d in project["dependencies"]}
-    assert core == {"pin", "coal", "example-robot-data", "numpy", "numba", "meshcat"}
+    # tqdm: the progress bar of the core commands bench, sweep and stress (0.6 MB, no deps)
+    assert core == {"pin", "coal", "example-robot-data", "numpy", "numba", "meshcat", "tqdm"}
     extras = project["optional-dependencies"]
     for extra, dist in [("plot", "matplotlib"), ("ompl", "ompl"), ("trajectory", "toppra"),
-                        ("mbm", "pyyaml")]:
+                        ("mbm", "pyyaml"), ("dask", "dask[distributed]"), ("ray", "ray")]:
         assert any(d.startswith(dist) for d in extras[extra]) and dist not in core
     readme = (ROOT / "README.md").read_text()
     section = readme.split("## Install size", 1)[1].split("\n## ", 1)[0]
-    for what in ("example-robot-data", "llvmlite", "cmeel-boost", "meshcat", "scipy"):
+    for what in ("example-robot-data", "llvmlite", "cmeel-boost", "meshcat", "scipy", "tqdm"):
         assert what in section, what
