@@ -73,7 +73,10 @@ def test_a_cluster_gives_the_results_of_one_process(kind: str, problems: list[Pa
     with executors.open_pool(executors.PoolSpec(kind, 2)) as pool:
         rows = bench.run_benchmark(bench.list_tasks(problems), pool, workers=workers)
     assert strip(rows) == strip(serial)
-    assert 1 <= len(workers) <= 2 and set(workers.values()) == {1}
+    # each worker loads the robot at most once (none if forked with it already cached)
+    assert 1 <= len(workers) <= 2 and set(workers.values()) <= {0, 1}
+    if kind != "process":  # spawned workers start empty
+        assert set(workers.values()) == {1}
 
 
 @pytest.mark.parametrize("kind", ["process", "dask", "ray"])

@@ -192,7 +192,7 @@ def run_benchmark(
             (which also survives dead workers); ``None`` runs in this process.
         progress: called with (done, total): once before the first result, then per result.
         journal: skip the problems it holds (``--resume``) and append each new result to it.
-        workers: filled with worker pid -> robot models that worker has loaded.
+        workers: filled with worker pid -> robot models that worker loaded for these tasks.
     """
     pool = executor if isinstance(executor, Pool) or executor is None else Pool(executor)
     results: list[dict[str, Any] | None] = [None] * len(tasks)
@@ -210,7 +210,7 @@ def run_benchmark(
         if journal is not None:
             journal.append(keys[i], row)
         if workers is not None and pid:
-            workers[pid] = max(loads, workers.get(pid, 0))
+            workers[pid] = workers.get(pid, 0) + loads
         done += 1
         if progress:
             progress(done, len(tasks))
@@ -218,8 +218,11 @@ def run_benchmark(
 
 
 def run_task_on_worker(task: Task) -> tuple[dict[str, Any], int, int]:
-    """:func:`run_task`, with the worker's pid and how many robot models it has loaded."""
-    return run_task(task), os.getpid(), robot_loads()
+    """:func:`run_task`, with the worker's pid and how many robot models it loaded for this
+    task (0 when the worker's cache already held the robot)."""
+    before = robot_loads()
+    row = run_task(task)
+    return row, os.getpid(), robot_loads() - before
 
 
 def crash_row(task: Task, error: str) -> dict[str, Any]:
