@@ -132,6 +132,18 @@ def _check_count(file: str, key: str, n: int) -> None:
                          f"the limit is {MAX_POINTS}: downsample the cloud first")
 
 
+
+def _mapped_xyz(p: Path, file: str, dtype: np.dtype, offset: int, n: int) -> np.ndarray:
+    """The x, y, z of ``n`` binary records of ``dtype`` from ``offset``, read through a memmap."""
+    if n == 0:
+        return np.empty((0, 3))
+    data = np.memmap(p, dtype=dtype, mode="r", offset=offset, shape=(n,))
+    try:
+        return _xyz(file, data)
+    finally:
+        del data
+
+
 def _xyz(file: str, data: np.ndarray) -> np.ndarray:
     """(N, 3) float64 from a structured array with fields x, y, z."""
     out = np.empty((len(data), 3))
@@ -222,13 +234,7 @@ def _read_ply(p: Path) -> np.ndarray:
     if rest is not None and size != need + rest:
         raise SceneError(file, "element vertex", f"the file has {size - need - rest} bytes more "
                          "than the header declares")
-    if n == 0:
-        return np.empty((0, 3))
-    data = np.memmap(p, dtype=dtype, mode="r", offset=offset, shape=(n,))
-    try:
-        return _xyz(file, data)
-    finally:
-        del data
+    return _mapped_xyz(p, file, dtype, offset, n)
 
 
 def _unique(name: str, k: int) -> str:
@@ -351,13 +357,7 @@ def _read_pcd(p: Path) -> np.ndarray:
         word = "only" if size_f < need else "more:"
         raise SceneError(file, "POINTS", f"the header declares {n} points ({n * dtype.itemsize} "
                          f"bytes) but the file has {word} {size_f - offset} bytes of data")
-    if n == 0:
-        return np.empty((0, 3))
-    data = np.memmap(p, dtype=dtype, mode="r", offset=offset, shape=(n,))
-    try:
-        return _xyz(file, data)
-    finally:
-        del data
+    return _mapped_xyz(p, file, dtype, offset, n)
 
 
 def _read_npy_points(p: Path) -> np.ndarray:

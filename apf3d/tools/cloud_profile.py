@@ -143,7 +143,7 @@ def profile_cloud_steps(robot_name: str = "panda",
     from apf3d.problems.scene import Goal
     from apf3d.problems.sensors import read_points, write_points
     from apf3d.robots.robot import Robot
-    from apf3d.tools.step_profile import profile_step
+    from apf3d.tools.step_profile import profile_step, time_step
 
     robot = Robot.from_example(robot_name)
     rng = np.random.default_rng(seed + 1)
@@ -161,24 +161,13 @@ def profile_cloud_steps(robot_name: str = "panda",
             ingest_file = _best_of(
                 lambda path=path: Obstacle.point_cloud(read_points(path)).cloud, repeats)
         field = PotentialField(robot, [Obstacle.point_cloud(pts)], goal, PlannerOptions())
-        steps = np.array([_step_us(field, q, repeats) for q in qs])
+        steps = np.array([time_step(field, q, repeats) for q in qs])
         median = float(np.median(steps))
         rows.append({"robot": robot_name, "points": int(n), "ingest_ms": 1e3 * ingest,
                      "ingest_file_ms": 1e3 * ingest_file, "median_step_us": median,
                      "p95_step_us": float(np.percentile(steps, 95)),
                      "step_10_primitives_us": primitive, "ratio": median / primitive})
     return rows
-
-
-def _step_us(field: Any, q: np.ndarray, repeats: int) -> float:
-    """The least of ``repeats`` times (us) of one APF step (evaluate + step) at ``q``."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        state, _ = field.evaluate(q)
-        field.step(q, state)
-        best = min(best, time.perf_counter() - t0)
-    return 1e6 * best
 
 
 def format_cloud_steps(rows: list[dict[str, Any]]) -> str:

@@ -44,7 +44,7 @@ def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats:
     qs = rng.uniform(robot.lower, robot.upper, size=(samples, robot.nq))
     goal = Goal(q=np.clip(robot.q0, robot.lower, robot.upper))
     field = PotentialField(robot, obstacles, goal, PlannerOptions(control_points=control_points))
-    step_us = np.array([_time_step(field, q, repeats) for q in qs])
+    step_us = np.array([time_step(field, q, repeats) for q in qs])
     parts, means = _breakdown(field, qs, repeats)
     floor = _brute_force_us(robot, obstacles, qs[: min(samples, 50)], repeats)
     median = float(np.median(step_us))
@@ -57,7 +57,8 @@ def profile_step(robot_name: str, n_obstacles: int, samples: int = 300, repeats:
     }
 
 
-def _time_step(field: PotentialField, q: np.ndarray, repeats: int) -> float:
+def time_step(field: PotentialField, q: np.ndarray, repeats: int) -> float:
+    """The least of ``repeats`` times (us) of one APF step (evaluate + step) at ``q``."""
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
