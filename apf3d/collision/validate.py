@@ -95,6 +95,10 @@ class CollisionChecker:
         self._link_checks = [_LinkCheck.of(obj.geometry, hull) for obj, hull in zip(
             self.geom_model.geometryObjects, robot.distance_shapes, strict=True)] \
             if self._clouds else []
+        #: the links' bounding capsules in their frames: ends (S, 3), (S, 3), radii (S,)
+        self._capsules = (np.array([c.capsule[0] for c in self._link_checks]).reshape(-1, 3),
+                          np.array([c.capsule[1] for c in self._link_checks]).reshape(-1, 3),
+                          np.array([c.capsule[2] for c in self._link_checks]))
         self._moving = [k for k, o in enumerate(self._solid) if o.is_moving]
         self._world = coal.DynamicAABBTreeCollisionManager()
         if self._objects:
@@ -134,11 +138,26 @@ class CollisionChecker:
 
     def _cloud_hit(self) -> tuple[int, str] | None:
         """(link index, cloud name) of the first link touching a cloud point, links in order,
-        clouds in scene order (the robot placed by :meth:`_place`)."""
-        for g, check in enumerate(self._link_checks):
-            pose = self.geom_data.oMg[g]
-            for cloud in self._clouds:
-                if check.touches(cloud, pose.rotation, pose.translation):
+        clouds in scene order (the robot placed by :meth:`_place`). One compiled query per
+        cloud screens every link's bounding capsule (exact: no point's ball touching a capsule
+        is missed, :meth:`~apf3d.geometry.pointcloud.PointCloud.nearest_to_capsules`); only the
+        links it flags are checked point by point."""
+        poses = [self.geom_data.oMg[g] for g in range(len(self._link_checks))]
+        rots = np.array([p.rotation for p in poses]).reshape(-1, 3, 3)
+        trans = np.array([p.translation for p in poses]).reshape(-1, 3)
+        a = np.einsum("kij,kj->ki", rots, self._capsules[0]) + trans
+        b = np.einsum("kij,kj->ki", rots, self._capsules[1]) + trans
+        flagged = np.zeros(len(poses), dtype=bool)
+        per_cloud = []
+        for cloud in self._clouds:
+            near = np.isfinite(cloud.cloud.nearest_to_capsules(a, b, self._capsules[2],
+                                                               0.0).distance)
+            per_cloud.append(near)
+            flagged |= near
+        for g in np.flatnonzero(flagged).tolist():
+            check = self._link_checks[g]
+            for cloud, near in zip(self._clouds, per_cloud, strict=True):
+                if near[g] and check.touches(cloud, rots[g], trans[g]):
                     return g, cloud.name
         return None
 
