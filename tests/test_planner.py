@@ -165,6 +165,7 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
     from apf3d.collision.distance import DistanceModel
     from apf3d.geometry.paths import segment_steps
     from apf3d.planning.apf import PotentialField
+    from apf3d.planning.segments import SegmentChecker
 
     scene = load_scene(SCENES / f"{name}.toml")
     opts = PlannerOptions.from_mapping(scene.planner)
@@ -180,14 +181,15 @@ def test_segment_check_equals_every_pair_at_every_sample(name):
         qa, qb = (rng.uniform(robot.lower, robot.upper) for _ in range(2))
         qb = qa + (qb - qa) * rng.uniform(0.05, 0.4)
         for margin in (0.0, 0.005, 0.05):
-            free = field.segment_is_free(qa, qb, 0.01, margin=margin)
+            free = SegmentChecker(field.distance, opts.dt).is_free(qa, qb, 0.01, margin=margin)
             n = segment_steps(qa, qb, 0.01, slack=0.0)
             closest = np.inf
             for k in range(n):
                 every.update(qa + (qb - qa) * ((k + 1) / n))
                 closest = min(closest, float(every.contacts().distance.min()))
             assert free == (closest > margin), (margin, closest)
-            assert plain.segment_is_free(qa, qb, 0.01, margin=margin) == free
+            assert SegmentChecker(plain.distance, opts.dt).is_free(qa, qb, 0.01,
+                                                                   margin=margin) == free
             outcomes.append(free)
     assert any(outcomes) and not all(outcomes)
 

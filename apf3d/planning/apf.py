@@ -39,11 +39,11 @@ from apf3d.options import PlannerOptions
 from apf3d.planning.escape import EscapeContext, MinimumDetector, make_strategies
 from apf3d.planning.potential import (  # noqa: F401
     MIN_STEP_SCALE,
-    SCREEN_BLOCK,
     FieldState,
     PotentialField,
     warm_up,
 )
+from apf3d.planning.segments import SCREEN_BLOCK, SegmentChecker  # noqa: F401
 from apf3d.problems.checks import check_endpoints, checked_scene
 from apf3d.problems.scene import Goal, Scene
 from apf3d.result import EscapeEvent, PlanResult, PlanStatus, Validation
@@ -189,6 +189,7 @@ class _Descent:
 
     def __init__(self, field: PotentialField, start: np.ndarray, opts: PlannerOptions) -> None:
         self.field, self.opts = field, opts
+        self.segments = SegmentChecker(field.distance, field.options.dt)
         self.trace = _Trace([], [], [], [], [])
         self.rng = np.random.default_rng(opts.seed)
         self.strategies = make_strategies(opts.escapes)
@@ -310,7 +311,7 @@ class _Descent:
         self.close("apf")
         first = len(self.trace.path) - 1
         ctx = EscapeContext(self.field, self.q.copy(), self.rng, self._sub_descent,
-                            min(opts.max_step, 0.01))
+                            min(opts.max_step, 0.01), self.segments)
         rows = strategy.run(ctx)
         budget = opts.max_iterations - self.iterations
         rows = rows[: max(budget, 0)]
@@ -412,7 +413,7 @@ class _Bidirectional:
         field = self.fwd.field
         resolution = min(self.opts.max_step, 0.01)
         margin = _connect_margin(field, self.fwd.state.clearance, self.bwd.state.clearance)
-        if not field.segment_is_free(self.fwd.q, self.bwd.q, resolution, margin=margin):
+        if not self.fwd.segments.is_free(self.fwd.q, self.bwd.q, resolution, margin=margin):
             return False
         self._join(segment_steps(self.fwd.q, self.bwd.q, resolution, slack=0.0))
         return True
@@ -469,7 +470,8 @@ def _connect(field: PotentialField, q: np.ndarray, clearance: float, trace: _Tra
         return False
     resolution = min(field.options.max_step, 0.01)
     margin = _connect_margin(field, clearance, field.evaluate(goal)[0].clearance)
-    if not field.segment_is_free(q, goal, resolution, t0, margin):
+    if not SegmentChecker(field.distance, field.options.dt).is_free(q, goal, resolution, t0,
+                                                                   margin):
         return False
     first = len(trace.path) - 1
     rows = _segment_rows(field, q, goal, segment_steps(q, goal, resolution, slack=0.0))

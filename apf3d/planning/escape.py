@@ -37,6 +37,7 @@ import numpy as np
 
 from apf3d.exceptions import InvalidParameter
 from apf3d.options import ESCAPE_STRATEGIES
+from apf3d.planning.segments import SegmentChecker
 
 
 class Field(Protocol):
@@ -54,8 +55,6 @@ class Field(Protocol):
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray]: ...
 
     def step(self, q: np.ndarray, state: Any, scale: float = 1.0) -> np.ndarray: ...
-
-    def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float) -> bool: ...
 
     def end_effector(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -99,13 +98,15 @@ class MinimumDetector:
 
 @dataclass
 class EscapeContext:
-    """What a strategy gets: the field, the state, a seeded generator and the descent."""
+    """What a strategy gets: the field, the state, a seeded generator, the descent and the
+    straight-segment check (on the field's distances) of its moves."""
 
     field: Field
     q: np.ndarray
     rng: np.random.Generator
     descend: Callable[[np.ndarray, int], list[np.ndarray]]
     resolution: float
+    segments: SegmentChecker
 
 
 class Strategy:
@@ -214,7 +215,7 @@ def _free_kick(ctx: EscapeContext, sigma: float, q: np.ndarray | None = None,
     q = ctx.q if q is None else q
     for _ in range(tries):
         cand = np.clip(q + ctx.rng.normal(0.0, sigma, q.shape), field.lower, field.upper)
-        if field.segment_is_free(q, cand, ctx.resolution):
+        if ctx.segments.is_free(q, cand, ctx.resolution):
             return cand
     return None
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -14,16 +13,14 @@ from numba import njit
 
 from apf3d.collision.distance import Contacts, DistanceModel, DistanceQuery, world_points
 from apf3d.geometry.obstacle import Obstacle
-from apf3d.geometry.paths import samples_pass, segment_point, segment_steps
 from apf3d.options import PlannerOptions
 from apf3d.planning import fields
+from apf3d.planning.segments import SegmentChecker
 from apf3d.problems.scene import Goal
 from apf3d.robots.robot import ControlPoint, Robot
 
 #: Smallest step scale of the backtracking line search.
 MIN_STEP_SCALE = 1.0 / 64.0
-#: Samples of a straight segment per compiled broad-phase call (``segment_is_free``).
-SCREEN_BLOCK = 16
 
 
 class FieldState(NamedTuple):
@@ -402,40 +399,6 @@ class PotentialField:
         """
         return self.rule.step(q, state.moment, scale, self.dynamic)
 
-    # ------------------------------------------------------------------ straight segments
-    def segment_is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float,
-                        t0: float | None = None, margin: float = 0.0) -> bool:
-        """True when no sample of the straight segment, every ``resolution`` (rad, the samples
-        ``k = 1..n`` of :func:`apf3d.geometry.paths.segment_steps` with ``slack=0.0``), brings
-        a pair closer than ``margin`` (m).
-
-        With moving obstacles and ``t0`` given, sample ``k`` is checked at ``t0 + k dt``
-        (each sample becomes a path row). The samples go coarse to fine
-        (:func:`apf3d.geometry.paths.sample_order`), so a collision usually ends the check
-        early. With static obstacles a compiled broad phase screens blocks of
-        :data:`SCREEN_BLOCK` samples first
-        (:meth:`~apf3d.collision.distance.DistanceModel.screen_segment`); coal is called only
-        where some pair can come within the margin, and stops at the first pair that does.
-        """
-        n = segment_steps(qa, qb, resolution, slack=0.0)
-        dm = self.distance
-        within = margin + 1e-9
-        screened = not self.dynamic and dm.screening
-
-        def block_ok(ks: Sequence[int]) -> bool:
-            count = dm.screen_segment(qa, qb, n, np.array(ks) - 1, within) if screened else None
-            for j, k in enumerate(ks):
-                if count is not None and count[j] == 0:
-                    continue
-                if t0 is not None and self.dynamic:
-                    dm.set_time(t0 + k * self.options.dt)
-                dm.update(segment_point(qa, qb, k, n))
-                if dm.any_within(margin):
-                    return False
-            return True
-
-        return samples_pass(n, block_ok, end_first=True, block=SCREEN_BLOCK)
-
 
 @njit(cache=True)
 def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover - compiled
@@ -464,5 +427,5 @@ def warm_up() -> None:
     q = np.zeros(robot.nq)
     state, _ = field.evaluate(q)
     field.step(q, state)
-    field.segment_is_free(q, q + 0.05, 0.01, margin=0.5)
+    SegmentChecker(field.distance, field.options.dt).is_free(q, q + 0.05, 0.01, margin=0.5)
     fields.repulsive(np.array([0.05]), 1.0, 0.1)
