@@ -25,6 +25,8 @@ import pytest
 from apf3d import load_scene, plan
 from apf3d.viz import replay as viz
 
+pytestmark = pytest.mark.slow  # headless Chromium renders replays
+
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 SHARE = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"
 WIDTH, HEIGHT = 1024, 768

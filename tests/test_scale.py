@@ -21,6 +21,8 @@ import pytest
 from apf3d import cli
 from apf3d.tools import bench, executors, journal
 
+pytestmark = pytest.mark.slow  # real Dask and Ray clusters, killed workers
+
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden_panda.json"
 TIMES = ("planning_time_s",)
 
