@@ -30,6 +30,7 @@ LAYERS: dict[str, int] = {
 #: Module pairs that must stay apart although the layers allow them: validation is the judge
 #: of every success and shares nothing with the planner's distance code.
 FORBIDDEN = {("apf3d.collision.validate", "apf3d.collision.distance"),
+             ("apf3d.collision.validate", "apf3d.collision.cloud_pairs"),
              ("apf3d.collision.validate", "apf3d.geometry.gjk")}
 
 
