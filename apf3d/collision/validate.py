@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import coal
@@ -30,7 +29,7 @@ import pinocchio as pin
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import check_path, dense_samples, step_counts
-from apf3d.geometry.pointcloud import PointCloud
+from apf3d.geometry.pointcloud import link_table
 from apf3d.geometry.shapes import bounding_capsule
 from apf3d.result import Collision, Validation
 from apf3d.robots.robot import LIMIT_TOLERANCE as LIMIT_TOLERANCE  # the limits' slack
@@ -92,13 +91,12 @@ class CollisionChecker:
         self._solid = [o for o in self.obstacles if not o.is_cloud]
         self._objects = [coal.CollisionObject(o.geometry(), _transform(o.placement))
                          for o in self._solid]
-        self._link_checks = [_LinkCheck.of(obj.geometry, hull) for obj, hull in zip(
-            self.geom_model.geometryObjects, robot.distance_shapes, strict=True)] \
-            if self._clouds else []
-        #: the links' bounding capsules in their frames: ends (S, 3), (S, 3), radii (S,)
-        self._capsules = (np.array([c.capsule[0] for c in self._link_checks]).reshape(-1, 3),
-                          np.array([c.capsule[1] for c in self._link_checks]).reshape(-1, 3),
-                          np.array([c.capsule[2] for c in self._link_checks]))
+        shapes = [obj.geometry for obj in self.geom_model.geometryObjects]
+        #: the mesh links' exact BVHs (None for primitives: their shape is exact)
+        self._meshes = [g if isinstance(g, coal.BVHModelBase) else None for g in shapes]
+        #: the links' convex shapes and bounding capsules, packed for the compiled check
+        self._table = link_table(robot.distance_shapes, [
+            bounding_capsule(hull) for hull in robot.distance_shapes]) if self._clouds else None
         self._moving = [k for k, o in enumerate(self._solid) if o.is_moving]
         self._world = coal.DynamicAABBTreeCollisionManager()
         if self._objects:
@@ -138,28 +136,45 @@ class CollisionChecker:
 
     def _cloud_hit(self) -> tuple[int, str] | None:
         """(link index, cloud name) of the first link touching a cloud point, links in order,
-        clouds in scene order (the robot placed by :meth:`_place`). One compiled query per
-        cloud screens every link's bounding capsule (exact: no point's ball touching a capsule
-        is missed, :meth:`~apf3d.geometry.pointcloud.PointCloud.nearest_to_capsules`); only the
-        links it flags are checked point by point."""
-        poses = [self.geom_data.oMg[g] for g in range(len(self._link_checks))]
-        rots = np.array([p.rotation for p in poses]).reshape(-1, 3, 3)
-        trans = np.array([p.translation for p in poses]).reshape(-1, 3)
-        a = np.einsum("kij,kj->ki", rots, self._capsules[0]) + trans
-        b = np.einsum("kij,kj->ki", rots, self._capsules[1]) + trans
-        flagged = np.zeros(len(poses), dtype=bool)
-        per_cloud = []
-        for cloud in self._clouds:
-            near = np.isfinite(cloud.cloud.nearest_to_capsules(a, b, self._capsules[2],
-                                                               0.0).distance)
-            per_cloud.append(near)
-            flagged |= near
-        for g in np.flatnonzero(flagged).tolist():
-            check = self._link_checks[g]
-            for cloud, near in zip(self._clouds, per_cloud, strict=True):
-                if near[g] and check.touches(cloud, rots[g], trans[g]):
+        clouds in scene order (the robot placed by :meth:`_place`). One compiled call per
+        cloud finds the first link with a point whose ball touches its convex shape (the
+        primitive, or the mesh's hull: exact, :meth:`~apf3d.geometry.pointcloud.PointCloud.
+        first_touching_link`); a mesh link then needs coal's sphere-vs-BVH check of those
+        points, and the search resumes after it when none touches."""
+        assert self._table is not None
+        oMg = self.geom_data.oMg
+        n = len(self._meshes)
+        rots = np.array([oMg[g].rotation for g in range(n)]).reshape(-1, 3, 3)
+        trans = np.array([oMg[g].translation for g in range(n)]).reshape(-1, 3)
+        first = 0
+        while first < n:
+            found = [(cloud, *cloud.cloud.first_touching_link(self._table, rots, trans, first))
+                     for cloud in self._clouds]
+            g = min((f[1] for f in found if f[1] >= 0), default=-1)
+            if g < 0:
+                return None
+            for cloud, link, points, dist in found:
+                if link == g and self._mesh_touches(g, cloud, points, dist, rots[g], trans[g]):
                     return g, cloud.name
+            first = g + 1
         return None
+
+    def _mesh_touches(self, g: int, cloud: Obstacle, points: np.ndarray, dist: np.ndarray,
+                      rot: np.ndarray, trans: np.ndarray) -> bool:
+        """Whether link g touches one of ``points`` (their balls touch its convex shape): a
+        primitive does; a mesh (a BVH) when coal's sphere-vs-BVH check says so."""
+        mesh = self._meshes[g]
+        if mesh is None:
+            return True
+        ball = coal.Sphere(max(cloud.cloud.point_radius, 1e-12))
+        link = coal.Transform3s(rot, trans)
+        request = coal.CollisionRequest()
+        for k in np.argsort(dist, kind="stable").tolist():
+            result = coal.CollisionResult()
+            if coal.collide(mesh, link, ball, coal.Transform3s(np.eye(3), points[k]), request,
+                            result):
+                return True
+        return False
 
     def _hits_self(self) -> bool:
         """Self pairs, through the robot's broad-phase manager (placed by :meth:`_place`)."""
@@ -220,48 +235,6 @@ class CollisionChecker:
                 link, other, is_self = hit
                 return Validation(False, checks, Collision(step, link, other, q.copy(), is_self))
         return Validation(True, checks)
-
-
-@dataclass(frozen=True)
-class _LinkCheck:
-    """One link's exact check against cloud points: its convex shape finds the candidates,
-    its exact shape (when a mesh) decides."""
-
-    hull: coal.CollisionGeometry
-    mesh: coal.CollisionGeometry | None
-    capsule: tuple[np.ndarray, np.ndarray, float]
-
-    @classmethod
-    def of(cls, exact: coal.CollisionGeometry, hull: coal.CollisionGeometry) -> _LinkCheck:
-        return cls(hull, exact if isinstance(exact, coal.BVHModelBase) else None,
-                   bounding_capsule(hull))
-
-    def touches(self, obstacle: Obstacle, rot: np.ndarray, trans: np.ndarray) -> bool:
-        """Whether a point's ball of the cloud ``obstacle`` touches the link at (rot, trans):
-        the points within the link's bounding capsule (which contains the hull) plus the point
-        radius, then those whose ball comes within the hull (exact), then the mesh."""
-        cloud = obstacle.cloud
-        a, b, radius = self.capsule
-        near = cloud.points_within_capsule(rot @ a + trans, rot @ b + trans, radius)
-        if not len(near):
-            return False
-        points = np.asarray(obstacle.points)[near]
-        sub, dist = PointCloud(points, cloud.point_radius).within(self.hull, (rot, trans), 0.0)
-        if not len(sub):
-            return False
-        idx = near[sub]
-        if self.mesh is None:
-            return True
-        ball = coal.Sphere(max(cloud.point_radius, 1e-12))
-        link = coal.Transform3s(rot, trans)
-        request = coal.CollisionRequest()
-        points = np.asarray(obstacle.points)
-        for k in np.argsort(dist, kind="stable").tolist():
-            result = coal.CollisionResult()
-            if coal.collide(self.mesh, link, ball, coal.Transform3s(np.eye(3), points[idx[k]]),
-                            request, result):
-                return True
-        return False
 
 
 def _transform(pose: pin.SE3) -> coal.Transform3s:

@@ -202,6 +202,18 @@ class PointCloud:
         k = int(np.argmin(dist))
         return float(dist[k]), int(idx[k])
 
+    def first_touching_link(self, links: LinkTable, rots: np.ndarray, trans: np.ndarray,
+                            first: int = 0) -> tuple[int, np.ndarray, np.ndarray]:
+        """(g, points (M, 3), their distances ``|p - shape| - point_radius`` <= 0): the first
+        link ``g >= first`` of ``links`` placed at (rots[g], trans[g]) that some point's ball
+        touches (exact, like :meth:`within` per link, in one compiled call), and every such
+        point; (-1, empty, empty) when none."""
+        g, idx, dist = _link_candidates(
+            self.points, self._boxes, self._offsets, self.leaf_size, self.point_radius,
+            np.ascontiguousarray(rots, dtype=np.float64),
+            np.ascontiguousarray(trans, dtype=np.float64), *links, int(first))
+        return int(g), self.points[idx], dist
+
     def octree(self, resolution: float) -> coal.OcTree:
         """coal's OcTree of the points (voxels of ``resolution`` m), for coal.collide /
         coal.distance; a voxel contains its points, so coal with a security margin of
@@ -210,6 +222,47 @@ class PointCloud:
         if not (np.isfinite(resolution) and resolution > 0):
             raise InvalidParameter(f"resolution must be > 0, got {resolution!r}")
         return coal.makeOctree(self.points, float(resolution))
+
+
+class LinkTable(NamedTuple):
+    """The links' shapes and bounding capsules (in their frames), packed for
+    :meth:`PointCloud.first_touching_link` (:func:`link_table`)."""
+
+    kind: np.ndarray
+    params: np.ndarray
+    cap_a: np.ndarray
+    cap_b: np.ndarray
+    cap_r: np.ndarray
+    vstart: np.ndarray
+    verts: np.ndarray
+    fstart: np.ndarray
+    tris: np.ndarray
+    normals: np.ndarray
+    offs: np.ndarray
+
+
+def link_table(shapes: list[coal.CollisionGeometry] | tuple[coal.CollisionGeometry, ...],
+               capsules: list[tuple[np.ndarray, np.ndarray, float]]) -> LinkTable:
+    """Pack the links' convex shapes (supported by :meth:`PointCloud.within`) and their
+    bounding capsules (ends a, b and radius, containing the shape)."""
+    tables = [_cached_table(shape) for shape in shapes]
+    params = np.zeros((len(tables), 3))
+    for g, t in enumerate(tables):
+        params[g, :len(t[1])] = t[1]
+    sizes_v = [len(t[2]) for t in tables]
+    sizes_f = [len(t[3]) for t in tables]
+    return LinkTable(
+        np.array([t[0] for t in tables], dtype=np.int64), params,
+        np.array([c[0] for c in capsules], dtype=float).reshape(-1, 3),
+        np.array([c[1] for c in capsules], dtype=float).reshape(-1, 3),
+        np.array([c[2] for c in capsules], dtype=float).reshape(-1),
+        np.concatenate([[0], np.cumsum(sizes_v)]).astype(np.int64),
+        np.concatenate([t[2] for t in tables] + [np.zeros((0, 3))]).reshape(-1, 3),
+        np.concatenate([[0], np.cumsum(sizes_f)]).astype(np.int64),
+        np.concatenate([t[3] for t in tables] + [np.zeros((0, 3), np.int64)]
+                       ).astype(np.int64).reshape(-1, 3),
+        np.concatenate([t[4] for t in tables] + [np.zeros((0, 3))]).reshape(-1, 3),
+        np.concatenate([t[5] for t in tables] + [np.zeros(0)]).reshape(-1))
 
 
 def voxel_downsample(points: np.ndarray, size: float) -> np.ndarray:
@@ -653,28 +706,96 @@ def _shape_distances(points, cand, kind, params, verts, tris, normals, offs, rot
         for k in range(3):  # q = rot^T (p - trans)
             q[k] = (rot[0, k] * (p[0] - trans[0]) + rot[1, k] * (p[1] - trans[1])
                     + rot[2, k] * (p[2] - trans[2]))
-        if kind == 0:
-            d = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2) - params[0]
-        elif kind == 1:
-            o2 = 0.0
-            inner = -np.inf
-            for k in range(3):
-                e = abs(q[k]) - params[k]
-                inner = max(inner, e)
-                if e > 0.0:
-                    o2 += e * e
-            d = np.sqrt(o2) if o2 > 0.0 else inner
-        elif kind == 2:
-            z = min(max(q[2], -params[1]), params[1])
-            d = np.sqrt(q[0] ** 2 + q[1] ** 2 + (q[2] - z) ** 2) - params[0]
-        elif kind == 3:
-            dr = np.sqrt(q[0] ** 2 + q[1] ** 2) - params[0]
-            dz = abs(q[2]) - params[1]
-            if dr > 0.0 or dz > 0.0:
-                d = np.sqrt(max(dr, 0.0) ** 2 + max(dz, 0.0) ** 2)
-            else:
-                d = max(dr, dz)
-        else:
-            d = _hull_distance(q, verts, tris, normals, offs, limit)
-        out[j] = d
+        out[j] = _local_distance(q, kind, params, verts, tris, normals, offs, limit)
     return out
+
+
+@njit(cache=True)
+def _local_distance(q, kind, params, verts, tris, normals, offs, limit
+                    ):  # pragma: no cover - compiled
+    """Signed distance of the local point q to the shape (see :func:`_shape_distances`)."""
+    if kind == 0:
+        return np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2) - params[0]
+    if kind == 1:
+        o2 = 0.0
+        inner = -np.inf
+        for k in range(3):
+            e = abs(q[k]) - params[k]
+            inner = max(inner, e)
+            if e > 0.0:
+                o2 += e * e
+        return np.sqrt(o2) if o2 > 0.0 else inner
+    if kind == 2:
+        z = min(max(q[2], -params[1]), params[1])
+        return np.sqrt(q[0] ** 2 + q[1] ** 2 + (q[2] - z) ** 2) - params[0]
+    if kind == 3:
+        dr = np.sqrt(q[0] ** 2 + q[1] ** 2) - params[0]
+        dz = abs(q[2]) - params[1]
+        if dr > 0.0 or dz > 0.0:
+            return np.sqrt(max(dr, 0.0) ** 2 + max(dz, 0.0) ** 2)
+        return max(dr, dz)
+    return _hull_distance(q, verts, tris, normals, offs, limit)
+
+
+@njit(cache=True)
+def _separating_facet(q, normals, offs, limit, start):  # pragma: no cover - compiled
+    """A facet whose plane is farther than ``limit`` from q (then so is the convex hull, which
+    lies behind every facet plane), tried from ``start`` on (the last one found: neighbouring
+    points share it); -1 when there is none."""
+    m = normals.shape[0]
+    for i in range(m):
+        f = start + i
+        if f >= m:
+            f -= m
+        s = normals[f, 0] * q[0] + normals[f, 1] * q[1] + normals[f, 2] * q[2] - offs[f]
+        if s > limit:
+            return f
+    return -1
+
+
+@njit(cache=True)
+def _link_candidates(points, boxes, offsets, leaf, point_radius, rots, trans, kind, params,
+                     cap_a, cap_b, cap_r, vstart, verts, fstart, tris, normals, offs, first
+                     ):  # pragma: no cover - compiled
+    """(g, tree indices, distances ``|p - shape| - point_radius`` <= 0): the first link g >=
+    ``first`` with a point whose ball touches its shape at (rots[g], trans[g]), and all such
+    points; (-1, empty, empty) if none. Candidates: the points within the link's bounding
+    capsule grown by the point radius (with slack), then the exact closed-form distance."""
+    limit = point_radius * (1 + _SLACK) + 1e-12
+    q = np.empty(3)
+    a = np.empty(3)
+    b = np.empty(3)
+    for g in range(first, rots.shape[0]):
+        rot, t = rots[g], trans[g]
+        for k in range(3):
+            a[k] = (rot[k, 0] * cap_a[g, 0] + rot[k, 1] * cap_a[g, 1]
+                    + rot[k, 2] * cap_a[g, 2] + t[k])
+            b[k] = (rot[k, 0] * cap_b[g, 0] + rot[k, 1] * cap_b[g, 1]
+                    + rot[k, 2] * cap_b[g, 2] + t[k])
+        reach = (cap_r[g] + point_radius) * (1 + _SLACK) + 1e-12
+        near = _within(points, boxes, offsets, leaf, a, b, reach)
+        if near.shape[0] == 0:
+            continue
+        vs, fs = verts[vstart[g]:vstart[g + 1]], tris[fstart[g]:fstart[g + 1]]
+        ns, os = normals[fstart[g]:fstart[g + 1]], offs[fstart[g]:fstart[g + 1]]
+        keep = np.empty(near.shape[0], np.int64)
+        dist = np.empty(near.shape[0])
+        m = 0
+        witness = 0
+        for j in range(near.shape[0]):
+            p = points[near[j]]
+            for k in range(3):  # q = rot^T (p - t)
+                q[k] = (rot[0, k] * (p[0] - t[0]) + rot[1, k] * (p[1] - t[1])
+                        + rot[2, k] * (p[2] - t[2]))
+            if kind[g] == 4:
+                witness = _separating_facet(q, ns, os, limit, witness)
+                if witness >= 0:
+                    continue  # a facet plane farther than the limit: the hull is too
+                witness = 0
+            d = _local_distance(q, kind[g], params[g], vs, fs, ns, os, limit) - point_radius
+            if d <= 0.0:
+                keep[m], dist[m] = near[j], d
+                m += 1
+        if m:
+            return g, keep[:m], dist[:m]
+    return -1, np.empty(0, np.int64), np.empty(0)
