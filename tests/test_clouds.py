@@ -446,3 +446,26 @@ def test_cli_profile_points(tmp_path: Path) -> None:
     assert all(r["ingest_ms"] > 0 and r["median_step_us"] > 0 and r["step_10_primitives_us"] > 0
                for r in rows)
     assert "ingest ms" in run.stdout and "10 prim us" in run.stdout
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_reused_checker_agrees_with_fresh_ones_along_a_walk(name: str) -> None:
+    """The motion bound carried between checks (a link that moved less than its capsule
+    clearance skips the tree) never changes an answer: one checker along random small steps
+    and random jumps agrees with a fresh checker at every configuration."""
+    robot = Robot.from_example(name)
+    rng = np.random.default_rng(11)
+    q = rng.uniform(robot.lower, robot.upper)
+    pts = random_cloud_near(robot, q, rng, n=40, gaps=(-0.02, 0.05))
+    obstacle = Obstacle.point_cloud(pts, point_radius=0.01)
+    reused = CollisionChecker(robot, [obstacle], self_collision=False)
+    answers = set()
+    for step in range(60):
+        jump = step % 15 == 0
+        q = rng.uniform(robot.lower, robot.upper) if jump else np.clip(
+            q + rng.normal(0.0, 0.01, robot.nq), robot.lower, robot.upper)
+        fresh = CollisionChecker(robot, [obstacle], self_collision=False)
+        expected = fresh.first_collision(q)
+        assert reused.first_collision(q) == expected, step
+        answers.add(expected is None)
+    assert answers == {True, False}  # both outcomes were exercised

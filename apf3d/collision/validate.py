@@ -97,6 +97,8 @@ class CollisionChecker:
         #: the links' convex shapes and bounding capsules, packed for the compiled check
         self._table = link_table(robot.distance_shapes, [
             bounding_capsule(hull) for hull in robot.distance_shapes]) if self._clouds else None
+        #: per cloud, the links' capsule clearances carried between checks (clouds are static)
+        self._trackers = [o.cloud.tracker(len(shapes)) for o in self._clouds]
         self._moving = [k for k, o in enumerate(self._solid) if o.is_moving]
         self._world = coal.DynamicAABBTreeCollisionManager()
         if self._objects:
@@ -142,14 +144,14 @@ class CollisionChecker:
         first_touching_link`); a mesh link then needs coal's sphere-vs-BVH check of those
         points, and the search resumes after it when none touches."""
         assert self._table is not None
-        oMg = self.geom_data.oMg
         n = len(self._meshes)
-        rots = np.array([oMg[g].rotation for g in range(n)]).reshape(-1, 3, 3)
-        trans = np.array([oMg[g].translation for g in range(n)]).reshape(-1, 3)
+        poses = np.array([m.homogeneous for m in self.geom_data.oMg]).reshape(-1, 4, 4)
+        rots, trans = poses[:, :3, :3], poses[:, :3, 3]
         first = 0
         while first < n:
-            found = [(cloud, *cloud.cloud.first_touching_link(self._table, rots, trans, first))
-                     for cloud in self._clouds]
+            found = [(cloud, *cloud.cloud.first_touching_link(self._table, rots, trans, first,
+                                                              tracker))
+                     for cloud, tracker in zip(self._clouds, self._trackers, strict=True)]
             g = min((f[1] for f in found if f[1] >= 0), default=-1)
             if g < 0:
                 return None

@@ -82,6 +82,8 @@ POINT_RADIUS = 0.005
 LEAF_SIZE = 8
 #: Relative slack of the pruning bounds (against rounding of the bounds themselves).
 _SLACK = 1e-9
+#: Farthest clearance (m) a motion bound of :meth:`PointCloud.first_touching_link` starts from.
+_TRACK_CUTOFF = 0.1
 
 
 class CapsuleHits(NamedTuple):
@@ -203,16 +205,28 @@ class PointCloud:
         return float(dist[k]), int(idx[k])
 
     def first_touching_link(self, links: LinkTable, rots: np.ndarray, trans: np.ndarray,
-                            first: int = 0) -> tuple[int, np.ndarray, np.ndarray]:
+                            first: int = 0,
+                            tracker: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                            ) -> tuple[int, np.ndarray, np.ndarray]:
         """(g, points (M, 3), their distances ``|p - shape| - point_radius`` <= 0): the first
         link ``g >= first`` of ``links`` placed at (rots[g], trans[g]) that some point's ball
         touches (exact, like :meth:`within` per link, in one compiled call), and every such
-        point; (-1, empty, empty) when none."""
+        point; (-1, empty, empty) when none. ``tracker`` (:meth:`tracker`, updated in place)
+        carries each link's capsule clearance from one call to the next, so that a link which
+        moved less than its clearance skips the tree (exact: a bound, not a cache)."""
+        if tracker is None:
+            tracker = self.tracker(len(links.kind))
         g, idx, dist = _link_candidates(
-            self.points, self._boxes, self._offsets, self.leaf_size, self.point_radius,
-            np.ascontiguousarray(rots, dtype=np.float64),
-            np.ascontiguousarray(trans, dtype=np.float64), *links, int(first))
+            self.points, self.order, self._boxes, self._offsets, self.leaf_size,
+            self.point_radius, np.ascontiguousarray(rots, dtype=np.float64),
+            np.ascontiguousarray(trans, dtype=np.float64), *links, int(first), *tracker)
         return int(g), self.points[idx], dist
+
+    @staticmethod
+    def tracker(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A fresh motion-bound state of n links for :meth:`first_touching_link`: (clearance
+        lower bounds, capsule ends a, b at which they hold)."""
+        return np.full(n, -np.inf), np.zeros((n, 3)), np.zeros((n, 3))
 
     def octree(self, resolution: float) -> coal.OcTree:
         """coal's OcTree of the points (voxels of ``resolution`` m), for coal.collide /
@@ -738,6 +752,30 @@ def _local_distance(q, kind, params, verts, tris, normals, offs, limit
 
 
 @njit(cache=True)
+def _clear(points, order, boxes, offsets, leaf, a, b, reach, g, budget, last_a, last_b
+           ):  # pragma: no cover - compiled
+    """Whether no point is within ``reach`` of the segment a b (link g's capsule), by a motion
+    bound when possible: the distance from a point to a segment changes by at most the larger
+    displacement of its ends, so the clearance at (a, b) is at least ``budget[g]`` minus that
+    displacement since (last_a[g], last_b[g]); when that is not positive, the exact clearance
+    (the tree's nearest point within :data:`_TRACK_CUTOFF`) becomes the new budget."""
+    move = 0.0
+    ma, mb = 0.0, 0.0
+    for k in range(3):
+        ma += (a[k] - last_a[g, k]) ** 2
+        mb += (b[k] - last_b[g, k]) ** 2
+        last_a[g, k], last_b[g, k] = a[k], b[k]
+    move = np.sqrt(max(ma, mb)) * (1 + _SLACK) + 1e-12
+    budget[g] -= move
+    if budget[g] > 1e-9:
+        return True
+    dist, _, _, _ = _nearest(points, order, boxes, offsets, leaf, a.reshape(1, 3),
+                             b.reshape(1, 3), np.array([reach]), _TRACK_CUTOFF)
+    budget[g] = min(dist[0], _TRACK_CUTOFF) * (1 - _SLACK) - 1e-12
+    return budget[g] > 1e-9
+
+
+@njit(cache=True)
 def _separating_facet(q, normals, offs, limit, start):  # pragma: no cover - compiled
     """A facet whose plane is farther than ``limit`` from q (then so is the convex hull, which
     lies behind every facet plane), tried from ``start`` on (the last one found: neighbouring
@@ -754,13 +792,15 @@ def _separating_facet(q, normals, offs, limit, start):  # pragma: no cover - com
 
 
 @njit(cache=True)
-def _link_candidates(points, boxes, offsets, leaf, point_radius, rots, trans, kind, params,
-                     cap_a, cap_b, cap_r, vstart, verts, fstart, tris, normals, offs, first
-                     ):  # pragma: no cover - compiled
+def _link_candidates(points, order, boxes, offsets, leaf, point_radius, rots, trans, kind,
+                     params, cap_a, cap_b, cap_r, vstart, verts, fstart, tris, normals, offs,
+                     first, budget, last_a, last_b):  # pragma: no cover - compiled
     """(g, tree indices, distances ``|p - shape| - point_radius`` <= 0): the first link g >=
     ``first`` with a point whose ball touches its shape at (rots[g], trans[g]), and all such
     points; (-1, empty, empty) if none. Candidates: the points within the link's bounding
-    capsule grown by the point radius (with slack), then the exact closed-form distance."""
+    capsule grown by the point radius (with slack), then the exact closed-form distance.
+    ``budget[g]`` is a lower bound of the capsule's clearance at its last ends (last_a[g],
+    last_b[g]), updated in place: see :func:`_clear`."""
     limit = point_radius * (1 + _SLACK) + 1e-12
     q = np.empty(3)
     a = np.empty(3)
@@ -773,6 +813,8 @@ def _link_candidates(points, boxes, offsets, leaf, point_radius, rots, trans, ki
             b[k] = (rot[k, 0] * cap_b[g, 0] + rot[k, 1] * cap_b[g, 1]
                     + rot[k, 2] * cap_b[g, 2] + t[k])
         reach = (cap_r[g] + point_radius) * (1 + _SLACK) + 1e-12
+        if _clear(points, order, boxes, offsets, leaf, a, b, reach, g, budget, last_a, last_b):
+            continue
         near = _within(points, boxes, offsets, leaf, a, b, reach)
         if near.shape[0] == 0:
             continue
