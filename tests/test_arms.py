@@ -7,6 +7,7 @@ from pathlib import Path
 
 import coal
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import apf3d
@@ -129,6 +130,45 @@ def test_a_stale_entry_is_rebuilt_when_the_mesh_changes(cache, tmp_path):
     assert not np.array_equal(np.asarray(hull_a.points()), np.asarray(hull_b.points()))
     hullcache.cached_hull(coal.MeshLoader().load(str(mesh), 2 * np.ones(3)), mesh, 2 * np.ones(3))
     assert len(calls) == 3  # the scale is part of the key
+
+
+def test_collision_meshes_are_read_on_first_use_by_validation(cache, monkeypatch):
+    Robot.from_example("so101")  # fills the cache
+    loads = []
+    original = pin.buildGeomFromUrdf
+
+    def counting(*args, **kwargs):
+        loads.append(args[2])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(pin, "buildGeomFromUrdf", counting)
+    robot = Robot.from_example("so101")
+    assert pin.GeometryType.COLLISION not in loads  # the planner's hulls come from the cache
+    assert all(isinstance(g.geometry, coal.ConvexBase) or not g.meshPath.endswith(".stl")
+               for g in robot.geometry_model.geometryObjects)
+    exact = robot.collision_model
+    assert loads.count(pin.GeometryType.COLLISION) == 1 and robot.collision_model is exact
+    assert all(isinstance(g.geometry, coal.BVHModelBase)
+               for g in exact.geometryObjects if g.meshPath.endswith(".stl"))
+    names = [(g.name, g.parentJoint, g.meshPath, tuple(g.meshScale))
+             for g in exact.geometryObjects]
+    assert names == [(g.name, g.parentJoint, g.meshPath, tuple(g.meshScale))
+                     for g in robot.geometry_model.geometryObjects]
+
+
+@pytest.mark.parametrize("name", ["kinova", "so101", "tiago"])
+def test_lazy_and_eager_loads_give_the_same_hulls(name, cache):
+    """The planner's hulls from the cache are those of the exact meshes (a cold cache computes
+    them from the meshes the validation reads)."""
+    cold = Robot.from_example(name)
+    warm = Robot.from_example(name)
+    assert cold.self_pairs == warm.self_pairs
+    for a, b, g in zip(cold.distance_shapes, warm.distance_shapes,
+                       warm.collision_model.geometryObjects, strict=True):
+        if isinstance(g.geometry, coal.BVHModelBase):
+            assert np.array_equal(np.asarray(a.points()), np.asarray(b.points()))
+            assert np.array_equal(np.asarray(meshes.convex_hull(g.geometry).points()),
+                                  np.asarray(b.points()))
 
 
 def test_an_unwritable_cache_is_skipped(tmp_path, monkeypatch):

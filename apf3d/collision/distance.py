@@ -269,7 +269,7 @@ def _robot_part(robot: Robot, mode: str) -> tuple:
                   cp.name) for cp in robot.control_points]
     else:
         items = [(shape, obj.parentJoint, obj.placement, link)
-                 for obj, shape, link in zip(robot.collision_model.geometryObjects,
+                 for obj, shape, link in zip(robot.geometry_model.geometryObjects,
                                              robot.distance_shapes, robot.link_names,
                                              strict=True)]
     shapes = [shape for shape, _, _, _ in items]

@@ -20,6 +20,7 @@ import hashlib
 import os
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import coal
@@ -50,17 +51,18 @@ def hull_key(mesh_file: str | os.PathLike[str], scale: np.ndarray) -> str:
     return digest.hexdigest()
 
 
-def cached_hull(shape: coal.BVHModelBase, mesh_file: str | os.PathLike[str],
-                scale: np.ndarray) -> coal.ConvexBase:
+def cached_hull(shape: coal.BVHModelBase | Callable[[], coal.BVHModelBase],
+                mesh_file: str | os.PathLike[str], scale: np.ndarray) -> coal.ConvexBase:
     """The convex hull of ``shape`` (the mesh of ``mesh_file`` at ``scale``), from the cache
     when a valid entry exists, else computed by :func:`apf3d.geometry.meshes.convex_hull` and
-    stored."""
+    stored. ``shape`` may be a function that loads the mesh: it is only called on a miss, so a
+    cached hull costs reading the file's bytes (for the key), never parsing the mesh."""
     key = hull_key(mesh_file, scale)
     entry = cache_dir() / "hulls" / f"{key}.npz"
     cached = _read(entry, key)
     if cached is not None:
         return cached
-    hull = meshes.convex_hull(shape)
+    hull = meshes.convex_hull(shape if isinstance(shape, coal.BVHModelBase) else shape())
     _write(entry, key, hull)
     return hull
 

@@ -4,7 +4,10 @@ A :class:`Robot` is immutable once built. It owns
 
 * ``model``: the (reduced) pinocchio model that is planned (locked joints removed),
 * ``collision_model``: the exact collision geometry (meshes as given by the URDF), used by
-  :func:`apf3d.collision.validate.validate_path`,
+  :func:`apf3d.collision.validate.validate_path`; a URDF's meshes are parsed on first use (most
+  of a load is pinocchio/coal parsing them and building their BVHs, which the planner never
+  needs),
+* ``geometry_model``: the same collision objects (frames, placements) as the planner sees them,
 * ``distance_shapes``: one convex shape per collision object (convex hull of a mesh, or the
   primitive itself), used by the planner's distance queries,
 * ``self_pairs``: robot-robot geometry pairs that may collide (SRDF ``disable_collisions`` removed),
@@ -25,6 +28,7 @@ import math
 import os
 import sys
 import sysconfig
+import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -76,7 +80,10 @@ class Robot:
 
     name: str
     model: pin.Model
-    collision_model: pin.GeometryModel
+    #: The collision objects' frames and placements, as the planner sees them: when the exact
+    #: meshes are loaded lazily its mesh objects hold their convex hulls, else it is the exact
+    #: collision geometry itself.
+    geometry_model: pin.GeometryModel
     distance_shapes: tuple[coal.CollisionGeometry, ...]
     self_pairs: tuple[tuple[int, int], ...]
     end_effector: str
@@ -89,6 +96,16 @@ class Robot:
     #: loading them can take longer than the rest of the robot: they are read on first use).
     visual_source: pin.GeometryModel | Callable[[], pin.GeometryModel] | None = field(
         default=None, repr=False)
+    #: A function that returns the exact collision geometry (memoised), or None when
+    #: ``geometry_model`` is it.
+    collision_source: Callable[[], pin.GeometryModel] | None = field(default=None, repr=False)
+
+    @property
+    def collision_model(self) -> pin.GeometryModel:
+        """The exact collision geometry (meshes as BVHs), used by validation and the viewer: for
+        a URDF's meshes, parsed on first use (the planner only needs the cached hulls)."""
+        source = self.collision_source
+        return self.geometry_model if source is None else source()
 
     @property
     def visual_model(self) -> pin.GeometryModel:
@@ -179,11 +196,17 @@ class Robot:
             raise InvalidParameter(f"URDF file not found: {urdf}")
         dirs = [str(p) for p in package_dirs]
         try:
-            model, col, xml = _load_urdf(urdf, dirs)
+            model, col, xml, exact = _load_urdf(urdf, dirs)
             visual_loader = functools.partial(_load_visual, str(urdf), xml, tuple(dirs))
             visual = None
+            collision_loader: _Lazy | None = exact
             if col.ngeoms == 0:
                 col = visual = visual_loader()
+                collision_loader = None
+            elif not any(_placeholder_index(g.geometry) is not None for g in col.geometryObjects):
+                col, collision_loader = exact(), None  # primitives only: nothing to defer
+            else:
+                _set_hulls(col, exact)
         except (RuntimeError, ValueError, OSError) as exc:
             raise InvalidParameter(f"cannot load URDF {urdf}: {exc}") from exc
         srdf_text = Path(srdf).read_text() if srdf is not None else None
@@ -193,6 +216,7 @@ class Robot:
             model, col, visual, srdf=srdf_text, locked_joints=locked_joints,
             planned_joints=planned_joints, end_effector=end_effector, q0=q0,
             name=name or model.name, visual_loader=None if visual is not None else visual_loader,
+            collision_loader=collision_loader,
         )
 
     @classmethod
@@ -209,6 +233,7 @@ class Robot:
         q0: Sequence[float] | Mapping[str, float] | np.ndarray | None = None,
         name: str | None = None,
         visual_loader: Callable[[], pin.GeometryModel] | None = None,
+        collision_loader: Callable[[], pin.GeometryModel] | None = None,
     ) -> Robot:
         """Wrap an existing pinocchio model; the caller's objects are copied, never modified.
 
@@ -225,6 +250,9 @@ class Robot:
             q0: default configuration of the planned joints (default: middle of the limits).
             name: robot name.
             visual_loader: returns the visual geometry of ``model``; called on first use.
+            collision_loader: returns the exact collision geometry of ``model``, called on first
+                use; ``collision_model`` then holds the same objects with their planner's convex
+                shapes (hulls of the meshes), which are used as they are.
         """
         locked = _planned_locks(model, locked_joints or {}, planned_joints)
         full = pin.Model(model)
@@ -244,7 +272,13 @@ class Robot:
         q0_arr = _default_q0(model, q0)
         disabled = _srdf_disabled_pairs(srdf) if srdf else set()
         link_names = tuple(_link_name(model, g) for g in col.geometryObjects)
-        convex = tuple(_distance_shape(g) for g in col.geometryObjects)
+        if collision_loader is None:
+            convex = tuple(_distance_shape(g) for g in col.geometryObjects)
+            exact: Callable[[], pin.GeometryModel] | None = None
+        else:
+            convex = tuple(g.geometry for g in col.geometryObjects)
+            exact = _Lazy(functools.partial(_reduced_collision, full, collision_loader,
+                                            dict(locked), col))
         if disabled:
             pairs = _self_pairs(model, col, link_names, disabled, use_adjacency=False)
         else:
@@ -257,7 +291,7 @@ class Robot:
         return cls(
             name=name or model.name,
             model=model,
-            collision_model=col,
+            geometry_model=col,
             distance_shapes=convex,
             self_pairs=pairs,
             end_effector=ee,
@@ -266,6 +300,7 @@ class Robot:
             link_names=link_names,
             self_pairs_source="srdf" if disabled else "computed",
             visual_source=visual,
+            collision_source=exact,
         )
 
     # ------------------------------------------------------------------ cheap lookups
@@ -313,7 +348,7 @@ class Robot:
         local = _LOCAL_CAPSULES.get(id(self))
         if local is None or local[0] is not self:
             rows = [(obj.parentJoint, obj.placement, shapes.bounding_capsule(shape))
-                    for obj, shape in zip(self.collision_model.geometryObjects,
+                    for obj, shape in zip(self.geometry_model.geometryObjects,
                                           self.distance_shapes, strict=True)]
             local = _LOCAL_CAPSULES[id(self)] = (self, rows)
         data = self.model.createData()
@@ -479,19 +514,112 @@ def _srdf_disabled_pairs(srdf_text: str) -> set[frozenset[str]]:
 
 
 # ---------------------------------------------------------------------- URDF loading
-def _load_urdf(urdf: Path, dirs: list[str]) -> tuple[pin.Model, pin.GeometryModel, str | None]:
-    """The model and collision geometry of a URDF, and the rewritten XML (None when the file
-    needs no rewriting: it has no ``continuous`` joint)."""
-    xml = _revolute_continuous(urdf.read_text())
+def _load_urdf(urdf: Path, dirs: list[str]
+               ) -> tuple[pin.Model, pin.GeometryModel, str | None, _Lazy]:
+    """The model of a URDF, its *planning* collision geometry (every collision mesh a
+    placeholder box, see :func:`_placeholder_xml`), the rewritten XML (None when the file needs
+    no rewriting: it has no ``continuous`` joint) and the exact collision geometry, loaded on
+    first use (pinocchio/coal parsing the meshes and building their BVHs is most of a load)."""
+    text = urdf.read_text()
+    xml = _revolute_continuous(text)
+    model = pin.buildModelFromUrdf(str(urdf)) if xml is None else pin.buildModelFromXML(xml)
+    light_xml, mesh_refs = _placeholder_xml(xml if xml is not None else text)
+    search = [*dirs, str(urdf.parent)]
+    light = pin.buildGeomFromUrdfString(model, light_xml, pin.GeometryType.COLLISION,
+                                        package_dirs=search)
+    exact = _Lazy(functools.partial(_load_collision, str(urdf), xml, tuple(dirs)))
+    for obj in light.geometryObjects:
+        k = _placeholder_index(obj.geometry)
+        if k is None or k >= len(mesh_refs):
+            continue
+        filename, scale = mesh_refs[k]
+        obj.meshScale = scale
+        obj.meshPath = _resolve_mesh(filename, search) or filename
+    return model, light, xml, exact
+
+
+def _load_collision(urdf: str, xml: str | None, dirs: tuple[str, ...]) -> pin.GeometryModel:
+    """The exact collision geometry of the model :func:`_load_urdf` builds."""
     if xml is None:
-        model = pin.buildModelFromUrdf(str(urdf))
-        col = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION,
-                                    package_dirs=dirs)
-    else:
-        model = pin.buildModelFromXML(xml)
-        col = pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.COLLISION,
-                                          package_dirs=[*dirs, str(urdf.parent)])
-    return model, col, xml
+        model = pin.buildModelFromUrdf(urdf)
+        return pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.COLLISION,
+                                     package_dirs=list(dirs))
+    model = pin.buildModelFromXML(xml)
+    return pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.COLLISION,
+                                       package_dirs=[*dirs, str(Path(urdf).parent)])
+
+
+#: Size (m) along y and z of the placeholder boxes of :func:`_placeholder_xml`; along x the box
+#: is ``PLACEHOLDER_SIDE * (k + 1)`` for the k-th collision mesh of the file.
+PLACEHOLDER_SIDE = 1.234567e-4
+
+
+def _placeholder_xml(text: str) -> tuple[str, list[tuple[str, np.ndarray]]]:
+    """The URDF with its k-th collision ``<mesh>`` replaced by a box whose x size encodes k, and
+    the (filename, scale) of each replaced mesh: pinocchio builds the same geometry objects
+    (names, frames, placements) from it without reading a mesh."""
+    root = ET.fromstring(text)
+    refs: list[tuple[str, np.ndarray]] = []
+    for collision in root.iter("collision"):
+        for geometry in collision.iter("geometry"):
+            for mesh in list(geometry.findall("mesh")):
+                scale = np.array([float(v) for v in mesh.get("scale", "1 1 1").split()])
+                if scale.shape != (3,):
+                    scale = np.full(3, float(scale.ravel()[0])) if scale.size else np.ones(3)
+                refs.append((mesh.get("filename", ""), scale))
+                geometry.remove(mesh)
+                side = PLACEHOLDER_SIDE
+                ET.SubElement(geometry, "box", {"size": f"{side * len(refs)!r} {side!r} {side!r}"})
+    return ET.tostring(root, encoding="unicode"), refs
+
+
+def _placeholder_index(shape: coal.CollisionGeometry) -> int | None:
+    """k of a placeholder box of :func:`_placeholder_xml`, None for any other shape."""
+    if not isinstance(shape, coal.Box):
+        return None
+    half = np.asarray(shape.halfSide, dtype=float)
+    if not np.allclose(half[1:], PLACEHOLDER_SIDE / 2, rtol=1e-9, atol=0.0):
+        return None
+    k = 2.0 * half[0] / PLACEHOLDER_SIDE - 1.0
+    return int(round(k)) if abs(k - round(k)) < 1e-6 else None
+
+
+def _resolve_mesh(filename: str, search: Sequence[str]) -> str | None:
+    """The file a URDF mesh URI names, as pinocchio resolves it (``package://`` and relative
+    paths against ``search``), or None when it does not exist."""
+    name = filename
+    for prefix in ("package://", "file://"):
+        if name.startswith(prefix):
+            name = name[len(prefix):]
+            break
+    if filename.startswith("file://") or os.path.isabs(name):
+        return name if os.path.isfile(name) else None
+    for base in search:
+        candidate = os.path.join(base, name)
+        if os.path.isfile(candidate):
+            return candidate
+    return None
+
+
+class _Lazy:
+    """A value computed once, on first call (a lock keeps threads from computing it twice)."""
+
+    def __init__(self, make: Callable[[], pin.GeometryModel]) -> None:
+        self._make = make
+        self._value: pin.GeometryModel | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self) -> pin.GeometryModel:
+        if self._value is None:
+            with self._lock:
+                if self._value is None:
+                    self._value = self._make()
+        return self._value
+
+    @property
+    def loaded(self) -> bool:
+        """Whether the value has been computed."""
+        return self._value is not None
 
 
 def _load_visual(urdf: str, xml: str | None, dirs: tuple[str, ...]) -> pin.GeometryModel:
@@ -530,6 +658,38 @@ def _reduced_visual(model: pin.Model, loader: Callable[[], pin.GeometryModel],
     """The visual geometry of ``loader``, reduced like the collision geometry was."""
     vis = loader()
     return _lock_joints(pin.Model(model), vis, pin.GeometryModel(vis), locked)[1]
+
+
+def _reduced_collision(model: pin.Model, loader: Callable[[], pin.GeometryModel],
+                       locked: Mapping[str, float], planning: pin.GeometryModel
+                       ) -> pin.GeometryModel:
+    """The exact collision geometry of ``loader``, reduced like ``planning`` was; its objects
+    must be ``planning``'s (names, joints, placements), else a RuntimeError."""
+    exact = loader()
+    col = _lock_joints(pin.Model(model), exact, pin.GeometryModel(exact), locked)[1]
+    pairs = zip(col.geometryObjects, planning.geometryObjects, strict=False)
+    if col.ngeoms != planning.ngeoms or any(
+            a.name != b.name or a.parentJoint != b.parentJoint or
+            not np.array_equal(a.placement.homogeneous, b.placement.homogeneous)
+            for a, b in pairs):
+        raise RuntimeError(f"the collision meshes of {model.name} do not match the geometry "
+                           "loaded without them (a mesh file missing or changed?)")
+    return col
+
+
+def _set_hulls(light: pin.GeometryModel, exact: Callable[[], pin.GeometryModel]) -> None:
+    """Give every placeholder object of ``light`` the planner's convex shape of its mesh, from
+    the hull cache (the mesh itself, from ``exact``, only on a cache miss), and every other
+    object its convex shape (:func:`_distance_shape`)."""
+    for k, obj in enumerate(light.geometryObjects):
+        if _placeholder_index(obj.geometry) is None:
+            obj.geometry = _distance_shape(obj)
+            continue
+        mesh = functools.partial(lambda i: exact().geometryObjects[i].geometry, k)
+        if os.path.isfile(obj.meshPath):
+            obj.geometry = hullcache.cached_hull(mesh, obj.meshPath, np.asarray(obj.meshScale))
+        else:
+            obj.geometry = _distance_shape(exact().geometryObjects[k])
 
 
 def _planned_locks(model: pin.Model, locked: Mapping[str, float],
