@@ -171,6 +171,34 @@ def test_lazy_and_eager_loads_give_the_same_hulls(name, cache):
                                   np.asarray(b.points()))
 
 
+def _link_pairs(robot, pairs):
+    return {frozenset((robot.link_names[a], robot.link_names[b])) for a, b in pairs}
+
+
+def test_computed_pairs_are_judged_on_the_exact_meshes():
+    """The UR10's base and upper-arm hulls overlap in ~16 % of the samples, its meshes never:
+    "never in collision" on the meshes, so not a pair at all."""
+    ur10 = Robot.from_example("ur10")
+    assert frozenset(("base_link", "upper_arm_link")) not in _link_pairs(ur10, ur10.self_pairs)
+    assert frozenset(("shoulder_link", "forearm_link")) in _link_pairs(ur10, ur10.self_pairs)
+
+
+def test_hull_artefact_pairs_are_validated_but_not_repelled():
+    """The UR3's base and upper arm meshes do collide (at a shoulder angle near pi) but in a
+    sixteenth of the samples where their hulls do: the planner ignores the pair, validation
+    checks it on the meshes."""
+    from apf3d.collision.validate import CollisionChecker
+
+    ur3 = Robot.from_example("ur3")
+    pair = frozenset(("base_link", "upper_arm_link"))
+    assert pair in _link_pairs(ur3, ur3.self_pairs)
+    assert pair not in _link_pairs(ur3, ur3.planner_pairs)
+    assert set(ur3.planner_pairs) < set(ur3.self_pairs)
+    checked = {(p.first, p.second) for p in CollisionChecker(ur3, []).geom_model.collisionPairs}
+    assert checked == set(ur3.self_pairs)
+    assert Robot.from_example("ur5").planner_pairs == Robot.from_example("ur5").self_pairs
+
+
 def test_an_unwritable_cache_is_skipped(tmp_path, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("a file where the cache folder should be")

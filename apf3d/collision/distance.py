@@ -234,7 +234,7 @@ class DistanceGeometry:
                                        "static (give a new cloud each period instead)")
         rob_shapes, names, joints, rows, rob_table = _robot_part(robot, mode)
         obs_shapes, local, obs_rows = _obstacle_part(obstacles)
-        self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.self_pairs
+        self_pairs = [] if mode == "paper" or self_influence_distance <= 0 else robot.planner_pairs
         return cls(
             robot=robot, obstacles=obstacles, mode=mode,
             influence_distance=float(influence_distance),

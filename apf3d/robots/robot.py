@@ -49,12 +49,19 @@ PLANAR3_LINK_RADIUS = 0.03
 #: Joint values may leave the limits by this much (rad or m) (rounding of the files' numbers).
 LIMIT_TOLERANCE = 1e-9
 #: Random configurations (seeded) of the computed self-collision pairs, the seed, and the share
-#: of them in which a pair of hulls must collide to count as always in collision (MoveIt's rule).
+#: of them in which a pair of exact collision geometries (meshes as BVHs, not their hulls) must
+#: collide to count as always in collision (MoveIt's rule).
 SELF_PAIR_SAMPLES = 1000
 SELF_PAIR_SEED = 0
 ALWAYS_COLLIDING_SHARE = 0.95
+#: A computed pair whose exact geometries collide in fewer than this share of the samples in
+#: which its HULLS collide is a hull artefact: the planner's hulls (which contain the meshes)
+#: overlap where the meshes are apart, and their repulsion holds the arm where nothing is near.
+#: The planner ignores such a pair (``Robot.planner_pairs``); validation still checks it on the
+#: exact meshes (``Robot.self_pairs``), so a path through a real contact is never a success.
+HULL_ARTEFACT_SHARE = 0.1
 #: Version of the computed self-collision pairs' rule; part of their cache key.
-SELF_PAIR_VERSION = 1
+SELF_PAIR_VERSION = 2
 #: Limits (rad) given to a URDF ``continuous`` joint that has none: it is planned as revolute.
 CONTINUOUS_LIMITS = (-math.pi, math.pi)
 
@@ -85,6 +92,7 @@ class Robot:
     #: collision geometry itself.
     geometry_model: pin.GeometryModel
     distance_shapes: tuple[coal.CollisionGeometry, ...]
+    #: Pairs validation checks on the exact geometry.
     self_pairs: tuple[tuple[int, int], ...]
     end_effector: str
     q0: np.ndarray
@@ -99,6 +107,14 @@ class Robot:
     #: A function that returns the exact collision geometry (memoised), or None when
     #: ``geometry_model`` is it.
     collision_source: Callable[[], pin.GeometryModel] | None = field(default=None, repr=False)
+    #: Pairs the planner repels (``self_pairs`` without the hull artefacts of
+    #: :func:`computed_self_pairs`); None: ``self_pairs``.
+    planner_self_pairs: tuple[tuple[int, int], ...] | None = None
+
+    @property
+    def planner_pairs(self) -> tuple[tuple[int, int], ...]:
+        """The self-collision pairs the planner keeps apart (a subset of ``self_pairs``)."""
+        return self.self_pairs if self.planner_self_pairs is None else self.planner_self_pairs
 
     @property
     def collision_model(self) -> pin.GeometryModel:
@@ -279,10 +295,11 @@ class Robot:
             convex = tuple(g.geometry for g in col.geometryObjects)
             exact = _Lazy(functools.partial(_reduced_collision, full, collision_loader,
                                             dict(locked), col))
+        planner_pairs = None
         if disabled:
             pairs = _self_pairs(model, col, link_names, disabled, use_adjacency=False)
         else:
-            pairs = computed_self_pairs(model, col, convex, q0_arr)
+            pairs, planner_pairs = computed_self_pairs(model, col, convex, q0_arr, exact)
         visual: pin.GeometryModel | Callable[[], pin.GeometryModel] | None = None
         if visual_model is not None:
             visual = vis
@@ -301,6 +318,7 @@ class Robot:
             self_pairs_source="srdf" if disabled else "computed",
             visual_source=visual,
             collision_source=exact,
+            planner_self_pairs=planner_pairs,
         )
 
     # ------------------------------------------------------------------ cheap lookups
@@ -840,41 +858,58 @@ def _self_pairs(
 
 def computed_self_pairs(
     model: pin.Model, col: pin.GeometryModel, convex: Sequence[coal.CollisionGeometry],
-    q0: np.ndarray,
-) -> tuple[tuple[int, int], ...]:
+    q0: np.ndarray, exact: Callable[[], pin.GeometryModel] | None = None,
+) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...]]:
     """Self-collision pairs of a robot without SRDF ``disable_collisions``, by MoveIt's rules
-    applied to the planner's convex shapes (which contain the meshes): pairs of collision
-    objects on different, non-adjacent joints that are apart at ``q0`` ("default"), and collide
-    in some but fewer than :data:`ALWAYS_COLLIDING_SHARE` of :data:`SELF_PAIR_SAMPLES` random
-    configurations (seed :data:`SELF_PAIR_SEED`, uniform in the limits; "always" and "never").
-    The result is cached on disk, keyed by the model's joints, limits, geometry and ``q0``."""
+    applied to the EXACT collision geometry (``exact()``, else ``col``: meshes as BVHs, not the
+    planner's hulls, which overlap where the meshes never touch): pairs of collision objects on
+    different, non-adjacent joints that are apart at ``q0`` ("default"), and collide in some but
+    fewer than :data:`ALWAYS_COLLIDING_SHARE` of :data:`SELF_PAIR_SAMPLES` random configurations
+    (seed :data:`SELF_PAIR_SEED`, uniform in the limits; "always" and "never").
+
+    Returns:
+        ``(checked, planned)``: the pairs validation checks, and those the planner repels (the
+        checked pairs without the hull artefacts of :data:`HULL_ARTEFACT_SHARE`). Cached on
+        disk, keyed by the model's joints, limits, geometry, mesh files' contents, ``q0`` and
+        :data:`SELF_PAIR_VERSION`: a cached load never reads the meshes.
+    """
     link_names = [_link_name(model, g) for g in col.geometryObjects]
     candidates = _self_pairs(model, col, link_names, set(), use_adjacency=True)
     if not candidates:
-        return candidates
+        return candidates, candidates
     key = _pairs_key(model, col, convex, q0)
     cached = hullcache.load_array("self_pairs", key)
-    if cached is not None and cached.ndim == 2 and cached.shape[1] == 2 and \
-            set(map(tuple, cached.tolist())) <= set(candidates):
-        return tuple((int(a), int(b)) for a, b in cached)
+    if cached is not None and cached.ndim == 2 and cached.shape[1] == 3 and \
+            set(map(tuple, cached[:, :2].tolist())) <= set(candidates):
+        return _pair_tuples(cached[:, :2]), _pair_tuples(cached[cached[:, 2] == 1, :2])
+    geometry = tuple(g.geometry for g in (exact() if exact is not None else col).geometryObjects)
     pairs = np.array(candidates, dtype=np.int64)
-    pairs = pairs[~_colliding(model, col, convex, pairs, q0)]
+    pairs = pairs[~_colliding(model, col, convex, pairs, q0, geometry)[1]]
     rng = np.random.default_rng(SELF_PAIR_SEED)
     lower = np.maximum(model.lowerPositionLimit, -math.pi)
     upper = np.minimum(model.upperPositionLimit, math.pi)
-    hits = np.zeros(len(pairs))
+    hull_hits, hits = np.zeros(len(pairs)), np.zeros(len(pairs))
     for q in rng.uniform(lower, upper, size=(SELF_PAIR_SAMPLES, model.nq)):
-        hits += _colliding(model, col, convex, pairs, q)
-    pairs = pairs[(hits > 0) & (hits < ALWAYS_COLLIDING_SHARE * SELF_PAIR_SAMPLES)]
-    hullcache.store_array("self_pairs", key, pairs.reshape(-1, 2))
-    return tuple((int(a), int(b)) for a, b in pairs)
+        hull, mesh = _colliding(model, col, convex, pairs, q, geometry)
+        hull_hits += hull
+        hits += mesh
+    keep = (hits > 0) & (hits < ALWAYS_COLLIDING_SHARE * SELF_PAIR_SAMPLES)
+    planned = hits >= HULL_ARTEFACT_SHARE * hull_hits
+    table = np.column_stack([pairs, planned]).astype(np.int64)[keep]
+    hullcache.store_array("self_pairs", key, table.reshape(-1, 3))
+    return _pair_tuples(table[:, :2]), _pair_tuples(table[table[:, 2] == 1, :2])
+
+
+def _pair_tuples(pairs: np.ndarray) -> tuple[tuple[int, int], ...]:
+    return tuple((int(a), int(b)) for a, b in np.asarray(pairs).reshape(-1, 2))
 
 
 def _pairs_key(model: pin.Model, col: pin.GeometryModel,
                convex: Sequence[coal.CollisionGeometry], q0: np.ndarray) -> str:
-    """SHA-256 of what the computed self-collision pairs depend on."""
+    """SHA-256 of what the computed self-collision pairs depend on (a mesh by its file's
+    content hash, :func:`apf3d.geometry.hullcache.hull_key`)."""
     digest = hashlib.sha256(f"self-pairs-v{SELF_PAIR_VERSION}-{SELF_PAIR_SAMPLES}-"
-                            f"{SELF_PAIR_SEED}-{ALWAYS_COLLIDING_SHARE}".encode())
+                            f"{SELF_PAIR_SEED}-{ALWAYS_COLLIDING_SHARE}-{HULL_ARTEFACT_SHARE}".encode())
     arrays = [model.lowerPositionLimit, model.upperPositionLimit, np.asarray(q0, dtype=float),
               np.asarray(model.parents, dtype=float)]
     arrays += [m.homogeneous for m in model.jointPlacements]
@@ -886,6 +921,8 @@ def _pairs_key(model: pin.Model, col: pin.GeometryModel,
     for g, shape in zip(col.geometryObjects, convex, strict=True):
         arrays += [np.array([g.parentJoint], dtype=float), g.placement.homogeneous,
                    _shape_signature(shape)]
+        if os.path.isfile(str(g.meshPath)):
+            digest.update(hullcache.hull_key(g.meshPath, np.asarray(g.meshScale)).encode())
     for a in arrays:
         digest.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
     return digest.hexdigest()
@@ -900,9 +937,11 @@ def _shape_signature(shape: coal.CollisionGeometry) -> np.ndarray:
 
 
 def _colliding(model: pin.Model, col: pin.GeometryModel,
-               convex: Sequence[coal.CollisionGeometry], pairs: np.ndarray, q: np.ndarray
-               ) -> np.ndarray:
-    """Which ``pairs`` of convex shapes collide at ``q`` (bounding spheres first)."""
+               convex: Sequence[coal.CollisionGeometry], pairs: np.ndarray, q: np.ndarray,
+               geometry: Sequence[coal.CollisionGeometry]) -> tuple[np.ndarray, np.ndarray]:
+    """Which ``pairs`` collide at ``q``: ``(convex shapes, geometry)``; the ``geometry`` (inside
+    its convex shape) is only checked where the convex shapes collide, these where their
+    bounding spheres meet."""
     data, gdata = model.createData(), col.createData()
     pin.updateGeometryPlacements(model, data, col, gdata, np.asarray(q, dtype=float))
     poses = [coal.Transform3s(m.rotation, m.translation) for m in gdata.oMg]
@@ -913,13 +952,16 @@ def _colliding(model: pin.Model, col: pin.GeometryModel,
     radii = np.array([float(s.aabb_radius) for s in convex])
     near = (np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
             <= radii[pairs[:, 0]] + radii[pairs[:, 1]])
-    out = np.zeros(len(pairs), dtype=bool)
+    hull, mesh = np.zeros(len(pairs), dtype=bool), np.zeros(len(pairs), dtype=bool)
     request = coal.CollisionRequest()
     for k in np.flatnonzero(near):
         a, b = pairs[k]
-        result = coal.CollisionResult()
-        out[k] = coal.collide(convex[a], poses[a], convex[b], poses[b], request, result) > 0
-    return out
+        hull[k] = mesh[k] = coal.collide(convex[a], poses[a], convex[b], poses[b], request,
+                                         coal.CollisionResult()) > 0
+        if hull[k] and (geometry[a] is not convex[a] or geometry[b] is not convex[b]):
+            mesh[k] = coal.collide(geometry[a], poses[a], geometry[b], poses[b], request,
+                                   coal.CollisionResult()) > 0
+    return hull, mesh
 
 
 def _paper_control_points(model: pin.Model, ee: str) -> tuple[ControlPoint, ...]:
