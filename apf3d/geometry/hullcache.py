@@ -43,9 +43,25 @@ def cache_dir() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "apf3d"
 
 
+#: SHA-256 of a file's bytes by (path, size, mtime in ns), within one process: a load hashes
+#: each mesh once although the hulls' and the self pairs' keys both need it.
+_FILE_DIGESTS: dict[tuple[str, int, int], hashlib._Hash] = {}
+
+
+def _file_sha256(path: str | os.PathLike[str]) -> hashlib._Hash:
+    """A SHA-256 fed with the file's bytes (a copy of one memoised in the process while the
+    file's size and mtime hold)."""
+    stat = os.stat(path)
+    memo = (os.fspath(path), stat.st_size, stat.st_mtime_ns)
+    digest = _FILE_DIGESTS.get(memo)
+    if digest is None:
+        digest = _FILE_DIGESTS[memo] = hashlib.sha256(Path(path).read_bytes())
+    return digest.copy()
+
+
 def hull_key(mesh_file: str | os.PathLike[str], scale: np.ndarray) -> str:
     """SHA-256 (hex) of the mesh file's bytes, the scale and :data:`HULL_VERSION`."""
-    digest = hashlib.sha256(Path(mesh_file).read_bytes())
+    digest = _file_sha256(mesh_file)
     digest.update(np.ascontiguousarray(np.asarray(scale, dtype="<f8").ravel()).tobytes())
     digest.update(f"hull-v{HULL_VERSION}".encode())
     return digest.hexdigest()

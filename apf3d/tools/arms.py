@@ -59,7 +59,7 @@ def arm_row(name: str, timed: bool = True) -> dict[str, Any]:
     row: dict[str, Any] = {
         "arm": name, "dof": robot.nq, "end_effector": robot.end_effector,
         "locked": locked, "geometry": geometry_kind(robot),
-        "self_pairs": f"{robot.self_pairs_source} ({len(robot.self_pairs)})",
+        "self_pairs": _pairs_text(robot),
         "first_s": None, "cached_s": None,
     }
     if timed:
@@ -67,6 +67,14 @@ def arm_row(name: str, timed: bool = True) -> dict[str, Any]:
             row["first_s"] = load_seconds(name, cache)
             row["cached_s"] = load_seconds(name, cache)
     return row
+
+
+def _pairs_text(robot: Robot) -> str:
+    """``computed (15)``, or ``computed (15; planner 14)`` when the planner ignores some of the
+    validated pairs (hull artefacts, see :func:`apf3d.robots.robot.computed_self_pairs`)."""
+    checked, planned = len(robot.self_pairs), len(robot.planner_pairs)
+    extra = f"; planner {planned}" if planned != checked else ""
+    return f"{robot.self_pairs_source} ({checked}{extra})"
 
 
 def _joint_names_of_file(name: str) -> list[str]:
