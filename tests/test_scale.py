@@ -6,6 +6,7 @@ rows must be identical but for the planning times (wall clock).
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import os
 import shutil
@@ -129,6 +130,25 @@ def test_a_problem_that_kills_its_worker_once_is_retried(tmp_path: Path) -> None
         out = dict(executors.stream(_die_once, items, pool, lambda item, error: None))
     assert (tmp_path / "marker").exists()  # the worker did die
     assert out == {i: i * i for i in range(8)}
+
+
+def test_a_worker_that_dies_idle_breaks_no_task() -> None:
+    """The pool can break between two results (an idle worker killed): a submit that finds it
+    broken is not a task failure; the pool is replaced and every task runs once."""
+
+    with executors.open_pool(executors.PoolSpec("process", 2)) as pool:
+        old = pool.executor
+        assert isinstance(old, cf.ProcessPoolExecutor)
+        assert old.submit(abs, -1).result() == 1  # the workers exist
+        os.kill(next(iter(old._processes)), signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while not getattr(old, "_broken", False) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert getattr(old, "_broken", False), "the pool never noticed its dead worker"
+        out = dict(executors.stream(abs, list(range(-6, 0)), pool,
+                                    lambda item, error: f"crash {item}"))
+        assert pool.executor is not old  # replaced
+    assert out == {i: 6 - i for i in range(6)}
 
 
 def test_crash_rows_count_in_the_summary() -> None:

@@ -216,10 +216,17 @@ class _Run:
         self.suspects: collections.deque[int] = collections.deque()  # retried one at a time
         self.lost: set[int] = set()  # in flight once when a worker died
         self.running: dict[cf.Future[Any], int] = {}
+        self.refused = False  # a submit found the pool broken (a worker died between results)
 
     def results(self) -> Iterator[tuple[int, Any]]:
         while self.todo or self.suspects or self.running:
             self._submit()
+            if self.refused and not self.running:  # it broke with nothing in flight
+                if self.pool.rebuild is None:
+                    raise BrokenProcessPool("a worker process died")
+                self.refused = False
+                self.pool.replace()
+                continue
             done, _ = cf.wait(self.running, return_when=cf.FIRST_COMPLETED)
             broken = []
             for fut in done:
@@ -240,17 +247,24 @@ class _Run:
     def _submit(self) -> None:
         if self.suspects:  # after a dead worker: one suspect at a time, nothing else
             if not self.running:
-                self._put(self.suspects.popleft())
+                self._put(self.suspects)
             return
         limit = self.pool.window or len(self.items)
-        while self.todo and len(self.running) < limit:
-            self._put(self.todo.popleft())
+        while self.todo and len(self.running) < limit and not self.refused:
+            self._put(self.todo)
 
-    def _put(self, i: int) -> None:
+    def _put(self, queue: collections.deque[int]) -> None:
         executor = self.pool.executor
         if executor is None:
             raise RuntimeError("no executor to submit to")
-        self.running[executor.submit(self.fn, self.items[i])] = i
+        if self.refused:
+            return
+        i = queue.popleft()
+        try:
+            self.running[executor.submit(self.fn, self.items[i])] = i
+        except BrokenProcessPool:  # never ran: back to the front of its queue
+            queue.appendleft(i)
+            self.refused = True
 
     def _recover(self, broken: list[int]) -> Iterator[tuple[int, Any]]:
         """The pool broke: every task still in it fails (or finished just before); the ones
@@ -268,6 +282,7 @@ class _Run:
             else:
                 self.lost.add(i)
                 self.suspects.append(i)
+        self.refused = False
         self.pool.replace()
 
 
