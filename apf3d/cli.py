@@ -119,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--points", type=int, nargs="+", default=None, metavar="N",
                    help="instead: ingest ms and the APF step among N cloud points on 10 random "
                         "boxes, next to the step among 10 primitives")
+    f.add_argument("--validation", nargs="+", default=None, metavar="PROBLEMS",
+                   help="instead: validate_path's cost with and without the certification "
+                        "between samples, on the APF paths of these problem-set/1 files")
+    f.add_argument("--every", type=int, default=5, help="with --validation: every k-th problem")
     f.add_argument("--out", help="write PROFILE.json")
 
     m = sub.add_parser("import-mbm",
@@ -538,6 +542,14 @@ def _bench_trajectory(args: argparse.Namespace) -> int:
 def _profile(args: argparse.Namespace) -> int:
     from apf3d.result import write_json_atomic
 
+    if args.validation is not None:
+        from apf3d.tools.validation_profile import format_validation, profile_validation
+
+        rows = profile_validation(args.validation, every=max(1, args.every))
+        print(format_validation(rows))
+        if args.out:
+            write_json_atomic(args.out, {"paths": rows})
+        return EXIT_OK
     if args.points is not None:
         from apf3d.exceptions import InvalidParameter
         from apf3d.tools.cloud_profile import format_cloud_steps, profile_cloud_steps

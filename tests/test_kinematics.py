@@ -92,3 +92,36 @@ def test_update_writes_in_place():
     assert kin.poses is poses and kin.jacobian is jac
     expected = _pinocchio(model, np.full(model.nq, 0.3))
     np.testing.assert_allclose(poses, expected[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_displacement_bounds_hold(name: str) -> None:
+    """No point of a body's bounding sphere moves more than ``B[:, g] @ |dq|`` (seeded)."""
+    from apf3d.geometry.kinematics import displacement_bounds
+    from apf3d.robots.robot import Robot
+
+    robot = Robot.from_example(name)
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(0)
+    parents = np.array([o.parentJoint for o in robot.collision_model.geometryObjects])
+    centres = rng.normal(0.0, 0.05, (len(parents), 3))
+    radii = rng.uniform(0.0, 0.1, len(parents))
+    bounds = displacement_bounds(model, parents, centres, radii)
+    assert bounds is not None and bounds.shape == (model.nq, len(parents))
+    tight = 0.0
+    for _ in range(200):
+        q = rng.uniform(robot.lower, robot.upper)
+        dq = rng.normal(0.0, 0.3, model.nq)
+        moved = []
+        for qq in (q, q + dq):
+            pin.forwardKinematics(model, data, qq)
+            moved.append([data.oMi[int(j)].copy() for j in parents])
+        for g, j in enumerate(parents):
+            u = rng.normal(size=3)
+            point = centres[g] + radii[g] * u / np.linalg.norm(u)
+            step = np.linalg.norm(moved[1][g].act(point) - moved[0][g].act(point))
+            bound = float(bounds[:, g] @ np.abs(dq))
+            assert step <= bound + 1e-12
+            if bound > 0:
+                tight = max(tight, step / bound)
+    assert tight > 0.3  # a bound, not a wild overestimate

@@ -49,8 +49,15 @@ def test_thin_box_between_two_free_rows_is_caught_by_interpolation(wall_scene: S
     path = np.array([ready(-0.8), ready(-0.6), ready(0.6)])
     for row in path:  # every row is free on its own ...
         assert validate_path(robot, wall_scene, row[None, :]).valid
-    # ... and so is the path when only the rows are checked
-    assert validate_path(robot, wall_scene, path, resolution=10.0) == Validation(True, 3)
+    # ... and the motion between them is certified too: with only the rows sampled, the
+    # certification still finds the wall between rows 1 and 2
+    coarse = validate_path(robot, wall_scene, path, resolution=10.0)
+    assert not coarse.valid and coarse.checks > 3
+    assert coarse.collision is not None and coarse.collision.step == 2
+    assert coarse.collision.other == "wall"
+    assert CollisionChecker(robot, wall_scene.obstacles).first_collision(coarse.collision.q)
+    # without obstacles in the way the rows alone are certified free
+    assert validate_path(robot, make_scene([FAR], path[0], path[-1]), path, resolution=10.0).valid
 
     result = validate_path(robot, wall_scene, path)
 
@@ -218,3 +225,51 @@ def test_broad_phase_agrees_with_every_pair(panda):
             assert hit[:2] in pairs
         hits += bool(expected)
     assert 10 < hits < 140
+
+
+def test_the_motion_between_samples_is_certified(wall_scene: Scene) -> None:
+    """Random short motions near the thin wall, both ends free: whenever exact checks every
+    2e-4 rad find a collision, validate_path finds one too, even with only the two rows
+    sampled (the certification between samples); a free motion is never called colliding
+    (every reported collision is an exactly checked configuration on the motion)."""
+    robot = wall_scene.robot
+    checker = CollisionChecker(robot, wall_scene.obstacles)
+    rng = np.random.default_rng(7)
+    hits = frees = 0
+    while hits + frees < 20:
+        side = rng.uniform(0.05, 0.3)  # across the wall (joint 1 through 0) or beside it
+        a, b = (-side, side) if rng.random() < 0.5 else (side, side + rng.uniform(-0.1, 0.1))
+        qa = np.clip(ready(a) + rng.normal(0.0, 0.1, 7), robot.lower, robot.upper)
+        qb = np.clip(ready(b) + rng.normal(0.0, 0.1, 7), robot.lower, robot.upper)
+        if checker.collides(qa) or checker.collides(qb):
+            continue
+        n = int(np.ceil(np.max(np.abs(qb - qa)) / 2e-4))
+        dense = any(checker.collides(qa + (qb - qa) * k / n) for k in range(1, n))
+        result = validate_path(robot, wall_scene, np.array([qa, qb]), resolution=10.0)
+        assert result.valid == (not dense)
+        if dense:
+            assert result.collision is not None
+            assert checker.collides(result.collision.q)
+        hits += dense
+        frees += not dense
+    assert hits >= 5 and frees >= 5
+
+
+def test_the_validation_profile_compares_sampled_and_certified(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from apf3d import cli
+    from apf3d.tools.validation_profile import format_validation, profile_validation
+
+    data = Path(__file__).parent / "data" / "golden_panda.json"
+    rows = profile_validation([data], every=3, repeats=1)
+    assert rows and all(r["set"] == "golden_panda" for r in rows)
+    for r in rows:  # the certification only adds checks; a path it passes the samples pass
+        assert r["certified_checks"] >= r["sampled_checks"]
+        assert r["sampled_valid"] or not r["certified_valid"]
+    table = format_validation(rows)
+    assert table.splitlines()[0].split()[:3] == ["set", "paths", "sampled"]
+    assert table.splitlines()[-1].split()[0] == "all"
+    out = tmp_path / "P.json"
+    assert cli.main(["profile", "--validation", str(data), "--every", "6",
+                     "--out", str(out)]) == 0
+    assert "certified ms" in capsys.readouterr().out and out.stat().st_size > 0

@@ -25,8 +25,10 @@ from typing import Protocol, runtime_checkable
 import coal
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from apf3d.exceptions import DimensionMismatch, InvalidParameter
+from apf3d.geometry.kinematics import Kinematics, displacement_bounds
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import check_path, dense_samples, step_counts
 from apf3d.geometry.pointcloud import link_table
@@ -42,6 +44,10 @@ RESOLUTION = 0.01
 MIN_RESOLUTION, MAX_RESOLUTION = 1e-6, 1e6
 #: Most collision checks one :func:`validate_path` call may need (minutes of checks).
 MAX_CHECKS = 10**7
+#: Certification tolerance (m): between two checked configurations no point of the robot moves
+#: more than this without a certificate (see :meth:`CollisionChecker.check_path`), so a path
+#: that passes comes no deeper than this into an obstacle anywhere between its samples.
+CERTIFY_TOLERANCE = 1e-4
 
 
 @runtime_checkable
@@ -106,6 +112,32 @@ class CollisionChecker:
         self._world.setup()
         self._request = coal.CollisionRequest()
         self._request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+        self._margin_request = coal.CollisionRequest()
+        self._margin_request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+        self._spheres = _bounding_spheres(self.geom_model)
+        #: (nq, links) displacement per unit joint motion (None: the model has other joints)
+        self._bounds = displacement_bounds(robot.model, self._spheres[0], self._spheres[1],
+                                           self._spheres[2])
+        boxes = [obj.getAABB() for obj in self._objects]
+        radii = [o.cloud.point_radius for o in self._clouds]
+        #: world AABBs of the solid obstacles, then of the clouds (their points' balls)
+        self._boxes = (
+            np.array([b.min_ for b in boxes] + [o.cloud.lower - r for o, r in
+                                                zip(self._clouds, radii, strict=True)]
+                     ).reshape(-1, 3),
+            np.array([b.max_ for b in boxes] + [o.cloud.upper + r for o, r in
+                                                zip(self._clouds, radii, strict=True)]
+                     ).reshape(-1, 3))
+        self._pairs = np.array([(cp.first, cp.second) for cp in self.geom_model.collisionPairs],
+                               dtype=np.int64).reshape(-1, 2)
+        self._kinematics = Kinematics(robot.model)
+        if self._bounds is not None:  # a self pair's distance changes only by the joints
+            first = self._bounds[:, self._pairs[:, 0]]
+            second = self._bounds[:, self._pairs[:, 1]]
+            # that are not ancestors of both
+            self._pair_bounds = first * (second == 0) + second * (first == 0)
+        #: configurations checked between samples by the last :meth:`check_path`
+        self.certify_checks = 0
 
     @property
     def has_moving_obstacles(self) -> bool:
@@ -218,14 +250,20 @@ class CollisionChecker:
         return None
 
     def check_path(self, path: np.ndarray, resolution: float = RESOLUTION,
-                   t: np.ndarray | None = None) -> Validation:
-        """Check ``path`` densely: at most ``resolution`` (rad) per joint between checks.
+                   t: np.ndarray | None = None, certify: bool = True) -> Validation:
+        """Check ``path`` densely: at most ``resolution`` (rad) per joint between checks, then
+        (static obstacles, 1-DoF joints: :attr:`certifies`) the motion between every two
+        checked configurations is certified free (:meth:`_certify`), so that a collision
+        between samples is found too (to :data:`CERTIFY_TOLERANCE`).
 
-        With moving obstacles, ``t`` (s, one per row) gives the time of each row; between rows
-        time is interpolated like the configuration.
+        The collision reported is the first one at a sample, else the first one between
+        samples. With moving obstacles, ``t`` (s, one per row) gives the time of each row;
+        between rows time is interpolated like the configuration (samples only).
         """
         checks = 0
+        self.certify_checks = 0
         times = None if t is None or not self._moving else np.asarray(t, dtype=float)
+        samples = []
         for step, q, frac in dense_samples(path, resolution):
             checks += 1
             if times is not None:
@@ -236,7 +274,185 @@ class CollisionChecker:
             if hit is not None:
                 link, other, is_self = hit
                 return Validation(False, checks, Collision(step, link, other, q.copy(), is_self))
-        return Validation(True, checks)
+            samples.append((step, q, frac))
+        if certify and self.certifies and len(samples) > 1:
+            between = self._certify(_certification_nodes(samples))
+            if between is not None:
+                step, q, (link, other, is_self) = between
+                return Validation(False, checks + self.certify_checks,
+                                  Collision(step, link, other, q, is_self))
+        return Validation(True, checks + self.certify_checks)
+
+    @property
+    def certifies(self) -> bool:
+        """Whether :meth:`check_path` also certifies the motion between its samples: static
+        obstacles and a model of 1-DoF revolute and prismatic joints."""
+        return self._bounds is not None and not self._moving
+
+    def _certify(self, samples: list[tuple[int, np.ndarray]]
+                 ) -> tuple[int, np.ndarray, tuple[str, str, bool]] | None:
+        """(row, configuration, pair) of a collision between two collision-free samples
+        (:func:`_certification_nodes`: consecutive ones lie on one straight segment of the
+        path), or None when every straight motion between them is certified free.
+
+        Conservative advancement: a motion ``dq`` moves no point of link ``g`` by more than
+        ``d_g = B[:, g] @ |dq|`` (:func:`~apf3d.geometry.kinematics.displacement_bounds`), and
+        changes the distance of a self pair by at most the same sum over the joints that are
+        not ancestors of both. When at both ends every link is farther than ``d_g / 2`` from
+        every obstacle (a self pair: farther than its bound / 2 from each other), nothing can
+        touch in between. Each sample is checked once, with the larger margin of its two
+        motions; a motion that is not certified so is cut in half at a configuration checked
+        exactly, recursively, until its ``d_g`` is below the tolerance.
+        """
+        assert self._bounds is not None
+        qs = np.array([q for _, q in samples])
+        dq = np.abs(np.diff(qs, axis=0))
+        links = 0.5 * (dq @ self._bounds)  # (segments, links)
+        pairs = 0.5 * (dq @ self._pair_bounds)  # (segments, pairs)
+        pad = np.zeros((1, links.shape[1])), np.zeros((1, pairs.shape[1]))
+        at_links = np.maximum(np.vstack([pad[0], links]), np.vstack([links, pad[0]]))
+        at_pairs = np.maximum(np.vstack([pad[1], pairs]), np.vstack([pairs, pad[1]]))
+        near = [self._near(q, at_links[i], at_pairs[i]) for i, q in enumerate(qs)]
+        for i in range(len(qs) - 1):
+            if near[i] or near[i + 1]:
+                hit = self._uncertified(qs[i], qs[i + 1], near[i], near[i + 1])
+                if hit is not None:
+                    return samples[i + 1][0], hit[0], hit[1]
+        return None
+
+    def _uncertified(self, qa: np.ndarray, qb: np.ndarray, near_a: bool, near_b: bool
+                     ) -> tuple[np.ndarray, tuple[str, str, bool]] | None:
+        """A colliding configuration between two collision-free ones (``near_a``: whether
+        ``qa`` was within the margins of a larger motion, likewise ``near_b``), or None when
+        the motion is certified free (see :meth:`_certify`)."""
+        stack = [(qa, qb, near_a, near_b)]
+        while stack:
+            a, b, check_a, check_b = stack.pop()
+            dq = np.abs(b - a)
+            links, pairs = 0.5 * (dq @ self._bounds), 0.5 * (dq @ self._pair_bounds)
+            if float(links.max()) <= 0.5 * CERTIFY_TOLERANCE:
+                continue
+            near_a = check_a and self._near(a, links, pairs)
+            near_b = check_b and self._near(b, links, pairs)
+            if not (near_a or near_b):
+                continue
+            mid = 0.5 * (a + b)
+            self.certify_checks += 1
+            hit = self.first_collision(mid)
+            if hit is not None:
+                return mid, hit
+            stack += [(mid, b, True, near_b), (a, mid, near_a, True)]
+        return None
+
+    def _near(self, q: np.ndarray, links: np.ndarray, pairs: np.ndarray) -> bool:
+        """Whether at ``q`` some link ``g`` comes within ``links[g]`` of an obstacle, or self
+        pair ``p`` within ``pairs[p]`` (coal's checks with a security margin)."""
+        self._kinematics.update(q)
+        lo, hi = self._boxes
+        world, self_pairs = _candidates(self._kinematics.poses, self._spheres[0],
+                                        self._spheres[1], self._spheres[2], links, lo, hi,
+                                        self._pairs, pairs)
+        request = self._margin_request
+        placed = False
+        solid = len(self._objects)
+        for g, k in world.tolist():  # the links' bounding balls (grown) against the AABBs
+            if not placed:
+                self._place(q)
+                placed = True
+            if k >= solid:  # a cloud: the points within the margin of the link's hull
+                m = self.geom_data.oMg[g]
+                if self._clouds[k - solid].cloud.collides(
+                        self.robot.distance_shapes[g], (m.rotation, m.translation),
+                        float(links[g])):
+                    return True
+                continue
+            request.security_margin = float(links[g])
+            if coal.collide(self._links[g], self._objects[k], request, coal.CollisionResult()):
+                return True
+        for i in self_pairs.tolist():
+            if not placed:
+                self._place(q)
+                placed = True
+            request.security_margin = float(pairs[i])
+            ga, gb = self._pairs[i]
+            if coal.collide(self._links[int(ga)], self._links[int(gb)], request,
+                            coal.CollisionResult()):
+                return True
+        return False
+
+
+#: At most this many sampling steps between two configurations certified together (a longer
+#: stretch needs larger margins, so more of it is bisected; a shorter one more margin checks).
+CERTIFY_STRIDE = 4
+
+
+def _certification_nodes(samples: list[tuple[int, np.ndarray, float]]
+                         ) -> list[tuple[int, np.ndarray]]:
+    """The samples :meth:`CollisionChecker._certify` starts from: the first, every row (the
+    motion between two nodes stays on one straight segment of the path) and every
+    :data:`CERTIFY_STRIDE`-th sample in between."""
+    nodes = [(samples[0][0], samples[0][1])]
+    since = 0
+    for step, q, frac in samples[1:]:
+        since += 1
+        if frac == 1.0 or since >= CERTIFY_STRIDE:
+            nodes.append((step, q))
+            since = 0
+    return nodes
+
+
+@njit(cache=True)
+def _candidates(joints, parents, centres, radii, links, lo, hi, pairs, pair_margins
+                ):  # pragma: no cover - compiled
+    """The (link, obstacle) pairs whose bounding ball grown by the link's margin reaches the
+    obstacle's AABB, and the self pairs whose balls come within the pair's margin."""
+    n = len(parents)
+    world = np.empty((n, 3))
+    for g in range(n):
+        pose = joints[parents[g]]
+        for r in range(3):
+            world[g, r] = (pose[r, 0] * centres[g, 0] + pose[r, 1] * centres[g, 1]
+                           + pose[r, 2] * centres[g, 2] + pose[r, 3])
+    out = np.empty((n * len(lo), 2), dtype=np.int64)
+    count = 0
+    for g in range(n):
+        reach = radii[g] + links[g]
+        for k in range(len(lo)):
+            d2 = 0.0
+            for r in range(3):
+                gap = max(lo[k, r] - world[g, r], world[g, r] - hi[k, r], 0.0)
+                d2 += gap * gap
+            if d2 <= reach * reach:
+                out[count, 0], out[count, 1] = g, k
+                count += 1
+    close = np.empty(len(pairs), dtype=np.int64)
+    near = 0
+    for i in range(len(pairs)):
+        a, b = pairs[i, 0], pairs[i, 1]
+        d2 = 0.0
+        for r in range(3):
+            d = world[a, r] - world[b, r]
+            d2 += d * d
+        if np.sqrt(d2) - radii[a] - radii[b] <= pair_margins[i]:
+            close[near] = i
+            near += 1
+    return out[:count], close[:near]
+
+
+def _bounding_spheres(geom_model: pin.GeometryModel
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(parent joint, centre in the joint's frame, radius, centre in the object's frame) of
+    each collision object's bounding sphere (that of its local AABB)."""
+    parents, centres, local, radii = [], [], [], []
+    for obj in geom_model.geometryObjects:
+        shape = obj.geometry
+        shape.computeLocalAABB()
+        parents.append(obj.parentJoint)
+        local.append(np.array(shape.aabb_center, dtype=float))
+        centres.append(obj.placement.act(local[-1]))
+        radii.append(float(shape.aabb_radius))
+    return (np.array(parents, dtype=np.int64), np.array(centres, dtype=float).reshape(-1, 3),
+            np.array(radii, dtype=float), np.array(local, dtype=float).reshape(-1, 3))
 
 
 def _transform(pose: pin.SE3) -> coal.Transform3s:
@@ -245,7 +461,8 @@ def _transform(pose: pin.SE3) -> coal.Transform3s:
 
 def validate_path(robot: Robot, scene: HasObstacles | Sequence[Obstacle],
                   path: np.ndarray, resolution: float = RESOLUTION,
-                  self_collision: bool = True, t: np.ndarray | None = None) -> Validation:
+                  self_collision: bool = True, t: np.ndarray | None = None,
+                  certify: bool = True) -> Validation:
     """Check a joint path for collisions on the exact geometry.
 
     Args:
@@ -255,6 +472,9 @@ def validate_path(robot: Robot, scene: HasObstacles | Sequence[Obstacle],
         resolution: maximum joint motion (rad) between two checks.
         self_collision: also check self-collisions.
         t: (N,) time (s) of each row; required when an obstacle moves.
+        certify: also certify the motion between the checks (see
+            :meth:`CollisionChecker.check_path`); False checks the samples only (faster,
+            and a graze between two samples can pass).
 
     Returns:
         A :class:`~apf3d.result.Validation` naming the first collision (row, link, obstacle).
@@ -281,7 +501,8 @@ def validate_path(robot: Robot, scene: HasObstacles | Sequence[Obstacle],
         if t.shape != (len(path),) or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
             raise DimensionMismatch(f"t must be {len(path)} non-decreasing finite times, "
                                     f"got shape {t.shape}")
-    return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution, t)
+    return CollisionChecker(robot, obstacles, self_collision).check_path(path, resolution, t,
+                                                                         certify)
 
 
 def _checked_path(robot: Robot, path: object) -> np.ndarray:

@@ -186,3 +186,45 @@ def forward_chain(q, parent, kind, axis, index, placement, poses,
             jac[3, k], jac[4, k], jac[5, k] = wa[0], wa[1], wa[2]
         else:
             jac[0, k], jac[1, k], jac[2, k] = wa[0], wa[1], wa[2]
+
+
+def displacement_bounds(model: pin.Model, parents: np.ndarray, centers: np.ndarray,
+                        radii: np.ndarray) -> np.ndarray | None:
+    """How far (m) any point of a body can move per unit motion of each joint, whatever the
+    configuration: ``B[i, g]`` bounds the displacement of body ``g`` per radian (or metre) of
+    configuration coordinate ``i``, so a straight joint-space motion ``dq`` moves no point of
+    body ``g`` by more than ``B[:, g] @ |dq|`` (the speed of a point is a sum of
+    ``|w_j x (x - o_j)| <= |dq_j| |x - o_j|`` over revolute joints and ``|dq_j|`` over prismatic
+    ones, and ``|x - o_j|`` is at most the joint translations from joint ``j`` down to the
+    body's joint, plus the prismatic travel on the way, plus the body's bounding sphere).
+
+    Args:
+        model: a pinocchio model.
+        parents: (n,) joint of each body.
+        centers: (n, 3) centre of each body's bounding sphere in its joint's frame.
+        radii: (n,) radius of each body's bounding sphere.
+
+    Returns:
+        (nq, n) bounds, or None when a joint is not a 1-DoF revolute or prismatic joint (the
+        bound would not hold for its coordinates).
+    """
+    found = [_joint_axis(model.joints[k]) for k in range(1, model.njoints)]
+    kinds = [_UNIVERSE] + [a[0] for a in found if a is not None]
+    if len(kinds) != model.njoints:
+        return None
+    travel = np.zeros(model.njoints)  # the largest |q| of each prismatic joint
+    for k in range(1, model.njoints):
+        if kinds[k] == _PRI:
+            i = model.joints[k].idx_q
+            travel[k] = max(abs(float(model.lowerPositionLimit[i])),
+                            abs(float(model.upperPositionLimit[i])))
+    out = np.zeros((model.nq, len(parents)))
+    for g, (joint, centre, radius) in enumerate(zip(parents, centers, radii, strict=True)):
+        reach = float(np.linalg.norm(centre)) + float(radius)  # from joint ``joint``'s origin
+        k = int(joint)
+        while k > 0:
+            out[model.joints[k].idx_q, g] = reach if kinds[k] == _REV else 1.0
+            # joint k's origin is placed in its parent's frame, then moved by its own travel
+            reach += float(np.linalg.norm(model.jointPlacements[k].translation)) + travel[k]
+            k = model.parents[k]
+    return out

@@ -176,10 +176,10 @@ class _MarginChecker(CollisionChecker):
         return None
 
     def check_path(self, path: np.ndarray, resolution: float = RESOLUTION,
-                   t: np.ndarray | None = None) -> Any:
+                   t: np.ndarray | None = None, certify: bool = True) -> Any:
         self._enforce = False
         try:
-            return super().check_path(path, resolution, t)
+            return super().check_path(path, resolution, t, certify)
         finally:
             self._enforce = True
 
