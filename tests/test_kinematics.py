@@ -116,7 +116,7 @@ def test_displacement_bounds_hold(name: str) -> None:
         for qq in (q, q + dq):
             pin.forwardKinematics(model, data, qq)
             moved.append([data.oMi[int(j)].copy() for j in parents])
-        for g, j in enumerate(parents):
+        for g in range(len(parents)):
             u = rng.normal(size=3)
             point = centres[g] + radii[g] * u / np.linalg.norm(u)
             step = np.linalg.norm(moved[1][g].act(point) - moved[0][g].act(point))
