@@ -58,8 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run problem-set/1 files and TOML scenes")
     b.add_argument("files", nargs="+")
     b.add_argument("--planner", default="apf",
-                   help="planner(s), comma-separated: apf, hybrid, rrtconnect (hybrid and "
-                        "rrtconnect need OMPL: apf3d[ompl])")
+                   help="planner(s), comma-separated: apf, hybrid, rrtconnect, vamp (hybrid and "
+                        "rrtconnect need OMPL: apf3d[ompl]; vamp needs vamp-planner, see "
+                        "docs/benchmarks.md); with several, a comparison table follows")
     b.add_argument("--workers", type=int, default=1)
     b.add_argument("--out", help="write BENCH.json")
     b.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
@@ -281,6 +282,7 @@ def _needed_modules(args: argparse.Namespace) -> list[tuple[str, str]]:
         planners = {p.strip() for p in args.planner.split(",")}
         needs += [("ompl.geometric", f"--planner {p}") for p in ("hybrid", "rrtconnect")
                   if p in planners][:1]
+        needs += [("vamp", "--planner vamp")] if "vamp" in planners else []
     if args.command in ("bench", "sweep") and args.executor != "process":
         needs.append(("distributed" if args.executor == "dask" else "ray",
                       f"--executor {args.executor}"))
@@ -294,6 +296,10 @@ def _require(module: str, option: str) -> None:
     try:
         importlib.import_module(module)
     except ImportError:
+        if module == "vamp":
+            from apf3d.planning.vamp import MISSING_VAMP
+
+            raise InvalidParameter(f"{option} needs {MISSING_VAMP}") from None
         dist, extra = _OPTIONAL[module]
         raise InvalidParameter(f"{option} needs {dist}, which is not installed: "
                                f"pip install 'apf3d[{extra}]'") from None

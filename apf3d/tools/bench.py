@@ -27,7 +27,7 @@ from apf3d.problems.loading import load_any, robot_loads
 from apf3d.tools.executors import Pool, stream
 from apf3d.tools.journal import Journal, task_key
 
-PLANNERS = ("apf", "hybrid", "rrtconnect")
+PLANNERS = ("apf", "hybrid", "rrtconnect", "vamp")
 
 #: Resolution (rad) of the tools' own re-validation of every success (``apf3d bench`` and
 #: ``apf3d stress``): half of :data:`apf3d.collision.validate.RESOLUTION`, the planners'.
@@ -151,12 +151,23 @@ def run_task(task: Task) -> dict[str, Any]:
         "false_success": false_success,
         "verified_against_original": verified,
         "collision": str(result.validation.collision) if result.validation.collision else None,
+        "rejected": _rejection(scene.robot, result),
         "planning_time_s": result.planning_time_s, "iterations": result.iterations,
         "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,
         "escapes": len(result.events),
         "strategies": sorted({name for name, _, _ in result.segments}),
         "path": result.path.tolist(),
     }
+
+
+def _rejection(robot: Any, result: Any) -> str | None:
+    """Why exact validation rejected a path that reached the goal (``"collision"`` on the exact
+    meshes, or ``"joint limits"``: the planner's model has other limits), else None."""
+    if result.success or result.status.value != "REACHED":
+        return None
+    if result.validation.collision is not None:
+        return "collision"
+    return "joint limits" if robot.first_outside_limits(result.path) is not None else "invalid"
 
 
 def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
@@ -174,6 +185,10 @@ def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
 
         return plan_rrtconnect(scene, seed=int(options.get("seed", 0)),
                                resolution=SAMPLING_RESOLUTION)
+    if planner == "vamp":
+        from apf3d.planning.vamp import plan_vamp
+
+        return plan_vamp(scene, seed=int(options.get("seed", 0)))
     raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 
@@ -281,8 +296,10 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
         "solved_pct": 100.0 * len(solved) / len(valid) if valid else 0.0,
         "false_successes": sum(1 for p in valid if p.get("false_success")),
         "crashes": sum(1 for p in valid if p["status"] == "CRASH"),
+        "reached": sum(1 for p in valid if p["status"] == "REACHED"),
         "reached_but_colliding": sum(1 for p in valid
                                      if p["status"] == "REACHED" and not p["success"]),
+        "rejected_for_limits": sum(1 for p in valid if p.get("rejected") == "joint limits"),
         "median_time_s": float(np.median(times)) if times.size else None,
         "p95_time_s": float(np.percentile(times, 95)) if times.size else None,
         "median_path_length_rad": float(np.median(lengths)) if lengths.size else None,
@@ -312,20 +329,36 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
 
 
 def format_comparison(runs: dict[str, dict[str, Any]]) -> str:
-    """Planners side by side on the same problems (the ``all`` rows), with median speed-ups."""
-    lines = [f"{'planner':<12} {'solved':>8} {'median ms':>10} {'p95 ms':>9} {'path rad':>9} "
-             f"{'escapes':>7} {'false succ':>10}"]
-    for name, run in runs.items():
-        s = run["summary"]["all"]
+    """Planners side by side on the same problems (the ``all`` rows): solved share, median and
+    p95 planning times and their ratios to the reference planner (``vamp`` when it ran, else the
+    first), and how many of the paths each planner returned (REACHED) exact validation rejected
+    ("rejected": collisions on the meshes, and of them "limits": outside the joint limits).
+    Medians and p95s are over each planner's own successes."""
+    names = list(runs)
+    ref = "vamp" if "vamp" in runs else names[0]
+    base = runs[ref]["summary"]["all"]
+    head = (f"{'planner':<12} {'solved':>8} {'median ms':>10} {'p95 ms':>9} "
+            f"{'x median':>9} {'x p95':>8} {'path rad':>9} {'escapes':>7} {'reached':>7} "
+            f"{'rejected':>14} {'limits':>6} {'false succ':>10}")
+    lines = [head, "-" * len(head)]
+    for name in names:
+        s = runs[name]["summary"]["all"]
+        bad = s["reached_but_colliding"]
+        share = f"{bad} ({100.0 * bad / s['reached']:.1f}%)" if s.get("reached") else "-"
         lines.append(f"{name:<12} {s['solved_pct']:>7.1f}% {_ms(s['median_time_s']):>10} "
-                     f"{_ms(s['p95_time_s']):>9} {_num(s['median_path_length_rad'], 2):>9} "
-                     f"{s.get('mean_escapes', 0.0):>7.1f} {s['false_successes']:>10}")
-    base = runs.get("rrtconnect", {}).get("summary", {}).get("all", {}).get("median_time_s")
-    for name, run in runs.items():
-        t = run["summary"]["all"]["median_time_s"]
-        if base and t and name != "rrtconnect":
-            lines.append(f"median speed-up of {name} over rrtconnect: {base / t:.1f}x")
+                     f"{_ms(s['p95_time_s']):>9} "
+                     f"{_ratio(s['median_time_s'], base['median_time_s']):>9} "
+                     f"{_ratio(s['p95_time_s'], base['p95_time_s']):>8} "
+                     f"{_num(s['median_path_length_rad'], 2):>9} "
+                     f"{s.get('mean_escapes', 0.0):>7.1f} {s.get('reached', 0):>7} {share:>14} "
+                     f"{s.get('rejected_for_limits', 0):>6} {s['false_successes']:>10}")
+    lines.append(f"x median, x p95: planning time over {ref}'s (medians and p95s of each "
+                 "planner's own successes); rejected: returned paths that fail exact validation")
     return "\n".join(lines)
+
+
+def _ratio(x: float | None, ref: float | None) -> str:
+    return "-" if x is None or not ref else f"{x / ref:.1f}x"
 
 
 def _ms(x: float | None) -> str:
