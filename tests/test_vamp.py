@@ -167,7 +167,7 @@ def test_vamps_panda_sits_where_apf3ds_does() -> None:
     for q in configs:
         pin.framesForwardKinematics(robot.model, data, q)  # the fingers are locked in the model
         pin.updateGeometryPlacements(robot.model, data, geom, gdata)
-        spheres = np.asarray(module.fk(q.astype(np.float32)), dtype=float).reshape(-1, 4)
+        spheres = [(s.x, s.y, s.z, s.r) for s in module.fk(q.astype(np.float32))]
         assert len(spheres) == module.n_spheres()
         far = 0
         for x, y, z, r in spheres:
@@ -183,7 +183,7 @@ def test_vamps_panda_sits_where_apf3ds_does() -> None:
 
 
 def test_obstacle_conversion_agrees_with_the_exact_check() -> None:
-    """A sphere or a box on the hand collides in VAMP and in apf3d; moved 0.4 m away from the
+    """A sphere or a box on the hand collides in VAMP and in apf3d; moved 0.4 m sideways off the
     arm, it is free in both; a rotated bar hits only with the right orientation."""
     pytest.importorskip("vamp")
     scene = load_scene(TABLE)
@@ -198,7 +198,7 @@ def test_obstacle_conversion_agrees_with_the_exact_check() -> None:
         "rod": dict(type="capsule", radius=0.02, length=0.2),
     }
     for name, kw in shapes.items():
-        for offset, hit in [(np.zeros(3), True), (np.array([0.0, 0.0, 0.4]), False)]:
+        for offset, hit in [(np.zeros(3), True), (np.array([0.0, 0.4, 0.0]), False)]:
             obs = Obstacle(name=name, position=hand + offset, **kw)  # type: ignore[arg-type]
             env = pv.vamp_environment([obs], module)
             vamp_free = bool(module.validate(q.astype(np.float32), env))

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,6 +55,10 @@ MISSING_VAMP = ("VAMP, which is not installed: pip install vamp-planner (source-
                 "docs/benchmarks.md for an offline build)")
 #: RRT-Connect iteration cap (VAMP's own default budget).
 MAX_ITERATIONS = 1_000_000
+#: Tree size cap of RRT-Connect (samples). VAMP's default, 10^6, sizes buffers that cost
+#: 0.5-20 ms per call to set up on this machine, 10-400x its search on MotionBenchMaker (which
+#: needs hundreds of samples); 10^5 costs microseconds.
+MAX_SAMPLES = 100_000
 #: Influence distance (m) of the distance model that fills ``PlanResult.clearance`` (as
 #: :func:`apf3d.plan_rrtconnect`'s): exact clearances below it, a lower bound above it.
 CLEARANCE_INFLUENCE = 0.5
@@ -141,8 +146,32 @@ def vamp_environment(obstacles: Sequence[Obstacle], robot_module: Any) -> Any:
     return env
 
 
+@dataclass(frozen=True)
+class VampRun:
+    """A :func:`run_vamp` result: the plan, and VAMP's own clocks.
+
+    Attributes:
+        result: what :func:`plan_vamp` returns.
+        own_time_s: the search and simplification times (s) VAMP measures itself
+            (``PlanningResult.nanoseconds``): without the setup of its buffers and the Python
+            call, which ``result.planning_time_s`` includes.
+    """
+
+    result: PlanResult
+    own_time_s: float
+
+
 def plan_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
-              max_iterations: int = MAX_ITERATIONS) -> PlanResult:
+              max_iterations: int = MAX_ITERATIONS, max_samples: int = MAX_SAMPLES
+              ) -> PlanResult:
+    """Plan from ``scene.start`` to the joint goal with VAMP's RRT-Connect, then judge the path
+    on apf3d's exact meshes (:func:`run_vamp`, the plan only)."""
+    return run_vamp(scene, seed=seed, simplify=simplify, max_iterations=max_iterations,
+                    max_samples=max_samples).result
+
+
+def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
+             max_iterations: int = MAX_ITERATIONS, max_samples: int = MAX_SAMPLES) -> VampRun:
     """Plan from ``scene.start`` to the joint goal with VAMP's RRT-Connect, then judge the path
     on apf3d's exact meshes.
 
@@ -150,14 +179,16 @@ def plan_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
         scene: the problem; joint goals and static obstacles only.
         seed: Halton samples skipped before planning (deterministic: same seed, same path).
         simplify: run VAMP's path simplification (its default routine) after the search.
-        max_iterations: RRT-Connect iteration (and sample) cap.
+        max_iterations: RRT-Connect iteration cap.
+        max_samples: RRT-Connect tree size cap (see :data:`MAX_SAMPLES`).
 
     Returns:
-        A :class:`~apf3d.result.PlanResult`: status REACHED when VAMP found a path, else
-        MAX_ITERATIONS with the start only (also when the start or goal collides in VAMP's
-        sphere model, segment ``"vamp:endpoint-in-collision"``). ``success`` = REACHED, the path
-        within apf3d's joint limits and passing :func:`validate_path`; a path outside the limits
-        gets a ``Validation(valid=False, checks=0)`` without a collision. ``planning_time_s`` is
+        A :class:`VampRun`; its ``result`` is a :class:`~apf3d.result.PlanResult`: status
+        REACHED when VAMP found a path, else MAX_ITERATIONS with the start only (also when the
+        start or goal collides in VAMP's sphere model, segment
+        ``"vamp:endpoint-in-collision"``). ``success`` = REACHED, the path within apf3d's joint
+        limits and passing :func:`validate_path`; a path outside the limits gets a
+        ``Validation(valid=False, checks=0)`` without a collision. ``planning_time_s`` is
         VAMP's search plus simplification, measured around the two calls (the environment's
         construction excluded). ``clearance`` as in :func:`apf3d.plan_rrtconnect`.
 
@@ -170,10 +201,9 @@ def plan_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
         raise InvalidParameter("plan_vamp supports joint goals only (goal.q), not position goals")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise InvalidParameter(f"seed must be an integer >= 0, got {seed!r}")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer) \
-            or max_iterations <= 0:
-        raise InvalidParameter(f"max_iterations must be a positive integer, got "
-                               f"{max_iterations!r}")
+    for key, value in (("max_iterations", max_iterations), ("max_samples", max_samples)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+            raise InvalidParameter(f"{key} must be a positive integer, got {value!r}")
     robot = scene.robot
     start = robot.check_configuration(scene.start, "start")
     goal = robot.check_configuration(scene.goal.q, "goal.q")
@@ -183,33 +213,35 @@ def plan_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
     env = vamp_environment(scene.obstacles, module)
     q_start, q_goal = start.astype(np.float32), goal.astype(np.float32)
     if not (module.validate(q_start, env) and module.validate(q_goal, env)):
-        return _result(scene, start[None, :].copy(), False, 0, 0.0,
-                       "vamp:endpoint-in-collision")
+        return VampRun(_result(scene, start[None, :].copy(), False, 0, 0.0,
+                               "vamp:endpoint-in-collision"), 0.0)
 
     settings = vamp.RRTCSettings()
     settings.range = float(vamp.ROBOT_RRT_RANGES.get(VAMP_ROBOTS[robot.name][0],
                                                      settings.range))
     settings.max_iterations = int(max_iterations)
-    settings.max_samples = int(max_iterations)
+    settings.max_samples = int(max_samples)
     sampler = module.halton()
     sampler.reset()
     sampler.skip(int(seed))
     t0 = time.perf_counter()
     found = module.rrtc(q_start, q_goal, env, settings, sampler)
     elapsed = time.perf_counter() - t0
+    own = found.nanoseconds * 1e-9
     if not found.solved:
-        return _result(scene, start[None, :].copy(), False, int(found.iterations), elapsed,
-                       "vamp")
+        return VampRun(_result(scene, start[None, :].copy(), False, int(found.iterations),
+                               elapsed, "vamp"), own)
     vpath = found.path
     if simplify:
         t0 = time.perf_counter()
-        vpath = module.simplify(vpath, env, vamp.SimplifySettings(), sampler).path
+        simple = module.simplify(vpath, env, vamp.SimplifySettings(), sampler)
         elapsed += time.perf_counter() - t0
+        vpath, own = simple.path, own + simple.nanoseconds * 1e-9
     path = np.array(vpath.numpy(), dtype=float).reshape(-1, robot.nq)
     if len(path) < 2:
         path = np.vstack([start, goal])
     path[0], path[-1] = start, goal
-    return _result(scene, path, True, int(found.iterations), elapsed, "vamp")
+    return VampRun(_result(scene, path, True, int(found.iterations), elapsed, "vamp"), own)
 
 
 def _result(scene: Scene, path: np.ndarray, solved: bool, iterations: int, elapsed: float,

@@ -130,7 +130,7 @@ def run_task(task: Task) -> dict[str, Any]:
 
     try:
         scene = load_problem_entry(task.file, task.index)
-        result = _run_planner(task.planner, scene, dict(task.options))
+        result, extra = _run_planner(task.planner, scene, dict(task.options))
     except (Apf3dError, ValueError, TypeError) as exc:
         # invalid input of one problem: reported, never fatal for the whole benchmark
         return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
@@ -157,6 +157,7 @@ def run_task(task: Task) -> dict[str, Any]:
         "escapes": len(result.events),
         "strategies": sorted({name for name, _, _ in result.segments}),
         "path": result.path.tolist(),
+        **extra,
     }
 
 
@@ -170,25 +171,28 @@ def _rejection(robot: Any, result: Any) -> str | None:
     return "joint limits" if robot.first_outside_limits(result.path) is not None else "invalid"
 
 
-def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
+def _run_planner(planner: str, scene: Any, options: dict[str, Any]
+                 ) -> tuple[Any, dict[str, Any]]:
+    """The planner's result, and the row's planner-specific fields (VAMP's own clock)."""
     from apf3d.planning.apf import plan
 
     if planner == "apf":
-        return plan(scene, options or None)
+        return plan(scene, options or None), {}
     if planner == "hybrid":
         from apf3d.planning.hybrid import plan_hybrid
 
-        return plan_hybrid(scene, options or None)
+        return plan_hybrid(scene, options or None), {}
     if planner == "rrtconnect":
         from apf3d.planning.hybrid import SAMPLING_RESOLUTION
         from apf3d.planning.rrtconnect import plan_rrtconnect
 
         return plan_rrtconnect(scene, seed=int(options.get("seed", 0)),
-                               resolution=SAMPLING_RESOLUTION)
+                               resolution=SAMPLING_RESOLUTION), {}
     if planner == "vamp":
-        from apf3d.planning.vamp import plan_vamp
+        from apf3d.planning.vamp import run_vamp
 
-        return plan_vamp(scene, seed=int(options.get("seed", 0)))
+        run = run_vamp(scene, seed=int(options.get("seed", 0)))
+        return run.result, {"own_time_s": run.own_time_s}
     raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 
@@ -289,6 +293,7 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
     valid = [p for p in items if p["status"] != "INVALID"]
     solved = [p for p in valid if p["success"]]
     times = np.array([p["planning_time_s"] for p in solved], dtype=float)
+    own = np.array([p["own_time_s"] for p in solved if "own_time_s" in p], dtype=float)
     lengths = np.array([p["path_length_rad"] for p in solved], dtype=float)
     clear = np.array([p["min_clearance_m"] for p in solved], dtype=float)
     return {
@@ -302,6 +307,8 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
         "rejected_for_limits": sum(1 for p in valid if p.get("rejected") == "joint limits"),
         "median_time_s": float(np.median(times)) if times.size else None,
         "p95_time_s": float(np.percentile(times, 95)) if times.size else None,
+        "median_own_time_s": float(np.median(own)) if own.size else None,
+        "p95_own_time_s": float(np.percentile(own, 95)) if own.size else None,
         "median_path_length_rad": float(np.median(lengths)) if lengths.size else None,
         "min_clearance_m": float(clear.min()) if clear.size else None,
         "mean_escapes": float(np.mean([p.get("escapes", 0) for p in valid])) if valid else 0.0,
@@ -352,6 +359,12 @@ def format_comparison(runs: dict[str, dict[str, Any]]) -> str:
                      f"{_num(s['median_path_length_rad'], 2):>9} "
                      f"{s.get('mean_escapes', 0.0):>7.1f} {s.get('reached', 0):>7} {share:>14} "
                      f"{s.get('rejected_for_limits', 0):>6} {s['false_successes']:>10}")
+    for name in names:
+        s = runs[name]["summary"]["all"]
+        if s.get("median_own_time_s") is not None:
+            lines.append(f"{name}'s own clock (search + simplify, without its buffer setup and "
+                         f"the Python call): median {1e6 * s['median_own_time_s']:.0f} us, p95 "
+                         f"{1e6 * s['p95_own_time_s']:.0f} us")
     lines.append(f"x median, x p95: planning time over {ref}'s (medians and p95s of each "
                  "planner's own successes); rejected: returned paths that fail exact validation")
     return "\n".join(lines)
