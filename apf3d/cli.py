@@ -58,9 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run problem-set/1 files and TOML scenes")
     b.add_argument("files", nargs="+")
     b.add_argument("--planner", default="apf",
-                   help="planner(s), comma-separated: apf, hybrid, rrtconnect, vamp (hybrid and "
-                        "rrtconnect need OMPL: apf3d[ompl]; vamp needs vamp-planner, see "
-                        "docs/benchmarks.md); with several, a comparison table follows")
+                   help="planner(s), comma-separated: apf, hybrid, rrtconnect, vamp, vamp-exact "
+                        "(hybrid, rrtconnect and vamp-exact need OMPL: apf3d[ompl]; vamp and "
+                        "vamp-exact need vamp-planner, see docs/benchmarks.md); with several, "
+                        "a comparison table follows")
     b.add_argument("--workers", type=int, default=1)
     b.add_argument("--out", help="write BENCH.json")
     b.add_argument("--limit", type=int, default=0, help="run only the first N problems per file")
@@ -280,9 +281,11 @@ def _needed_modules(args: argparse.Namespace) -> list[tuple[str, str]]:
         needs.append(("yaml", "apf3d import-mbm"))
     elif args.command == "bench":
         planners = {p.strip() for p in args.planner.split(",")}
-        needs += [("ompl.geometric", f"--planner {p}") for p in ("hybrid", "rrtconnect")
+        needs += [("ompl.geometric", f"--planner {p}") for p in ("hybrid", "rrtconnect",
+                                                                 "vamp-exact")
                   if p in planners][:1]
-        needs += [("vamp", "--planner vamp")] if "vamp" in planners else []
+        needs += [("vamp", f"--planner {p}") for p in ("vamp", "vamp-exact")
+                  if p in planners][:1]
     if args.command in ("bench", "sweep") and args.executor != "process":
         needs.append(("distributed" if args.executor == "dask" else "ray",
                       f"--executor {args.executor}"))

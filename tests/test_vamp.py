@@ -227,3 +227,29 @@ def test_unsupported_obstacles_are_named() -> None:
     with pytest.raises(InvalidParameter, match="joint goals only"):
         pv.plan_vamp(dataclasses.replace(scene, goal=dataclasses.replace(
             scene.goal, q=None, position=np.array([0.5, 0.0, 0.5]))))
+
+
+def test_a_margin_grows_the_obstacles_in_vamps_model() -> None:
+    pytest.importorskip("vamp")
+    scene = load_scene(TABLE)
+    module = pv.vamp_robot(scene.robot)
+    q = np.asarray(scene.start, dtype=float).astype(np.float32)
+    hand = scene.robot.end_effector_position(scene.start)
+    ball = Obstacle(name="ball", type="sphere", position=hand + np.array([0.0, 0.3, 0.0]),
+                    radius=0.05)
+    assert module.validate(q, pv.vamp_environment([ball], module))
+    assert not module.validate(q, pv.vamp_environment([ball], module, margin=0.3))
+    with pytest.raises(InvalidParameter, match="margin"):
+        pv.vamp_environment([ball], module, margin=-0.01)
+
+
+def test_vamp_exact_returns_exact_paths() -> None:
+    pytest.importorskip("vamp")
+    pytest.importorskip("ompl")
+    for path in (TABLE, SHELF):
+        scene = load_scene(path)
+        result = pv.plan_vamp_exact(scene, seed=0)
+        assert result.success
+        assert validate_path(scene.robot, scene, result.path, 0.005).valid
+        assert result.segments[0][1] == 0 and result.segments[-1][2] == len(result.path) - 1
+        assert {name for name, _, _ in result.segments} <= {"vamp", "rrtconnect"}

@@ -27,10 +27,10 @@ before planning, so a seed gives the same path on every run.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,7 @@ from apf3d.collision.validate import RESOLUTION, validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.problems.checks import check_endpoints
-from apf3d.problems.scene import Scene
+from apf3d.problems.scene import Goal, Scene
 from apf3d.result import PlanResult, PlanStatus, Validation
 from apf3d.robots.robot import Robot
 
@@ -59,6 +59,9 @@ MAX_ITERATIONS = 1_000_000
 #: 0.5-20 ms per call to set up on this machine, 10-400x its search on MotionBenchMaker (which
 #: needs hundreds of samples); 10^5 costs microseconds.
 MAX_SAMPLES = 100_000
+#: Growth (m) of the obstacles in the search of :func:`plan_vamp_exact`: VAMP's spheres do not
+#: cover the meshes everywhere (its fingers, the hand's edges).
+REPAIR_MARGIN = 0.02
 #: Influence distance (m) of the distance model that fills ``PlanResult.clearance`` (as
 #: :func:`apf3d.plan_rrtconnect`'s): exact clearances below it, a lower bound above it.
 CLEARANCE_INFLUENCE = 0.5
@@ -106,39 +109,46 @@ def cylinder_as_capsule(radius: float, length: float) -> bool:
     return 4.0 / 3.0 * math.pi * radius < (4.0 - math.pi) * length
 
 
-def vamp_environment(obstacles: Sequence[Obstacle], robot_module: Any) -> Any:
+def vamp_environment(obstacles: Sequence[Obstacle], robot_module: Any,
+                     margin: float = 0.0) -> Any:
     """A ``vamp.Environment`` holding ``obstacles`` (see the module docstring for the mapping).
 
     Args:
         obstacles: static obstacles: sphere, box, cylinder, capsule or point cloud.
         robot_module: VAMP's robot module (its sphere radii bound the point-cloud queries).
+        margin: grow every obstacle by this much (m): radii, half extents and half lengths (a
+            box grown so contains the set of points within ``margin`` of the box), the same as
+            growing every sphere of VAMP's robot by ``margin``.
 
     Raises:
         InvalidParameter: a mesh or a moving obstacle.
     """
+    if not (isinstance(margin, int | float) and math.isfinite(margin) and margin >= 0):
+        raise InvalidParameter(f"margin must be a number >= 0 (m), got {margin!r}")
     vamp = import_vamp()
     env = vamp.Environment()
+    m = float(margin)
     for obs in obstacles:
         if obs.is_moving:
             raise InvalidParameter(f"plan_vamp plans among static obstacles only; obstacle "
                                    f"{obs.name!r} moves")
         centre = [float(v) for v in obs.position]
+        radius, length = float(obs.radius) + m, float(obs.length)
         if obs.type == "sphere":
-            env.add_sphere(vamp.Sphere(centre, float(obs.radius)))
+            env.add_sphere(vamp.Sphere(centre, radius))
         elif obs.type == "box":
             env.add_cuboid(vamp.Cuboid(centre, euler_xyz(obs),
-                                       [float(v) for v in obs.half_extents]))
+                                       [float(v) + m for v in obs.half_extents]))
         elif obs.type == "capsule" or (obs.type == "cylinder"
                                        and cylinder_as_capsule(obs.radius, obs.length)):
-            env.add_capsule(vamp.Cylinder(centre, euler_xyz(obs), float(obs.radius),
-                                          float(obs.length)))
+            env.add_capsule(vamp.Cylinder(centre, euler_xyz(obs), radius, length))
         elif obs.type == "cylinder":
-            half = [float(obs.radius), float(obs.radius), float(obs.length) / 2.0]
+            half = [radius, radius, length / 2.0 + m]
             env.add_cuboid(vamp.Cuboid(centre, euler_xyz(obs), half))
         elif obs.is_cloud:
             r_min, r_max = robot_module.min_max_radii()
             points = np.asarray(obs.points, dtype=np.float32)
-            env.add_pointcloud(points.tolist(), r_min, r_max, float(obs.point_radius))
+            env.add_pointcloud(points.tolist(), r_min, r_max, float(obs.point_radius) + m)
         else:
             raise InvalidParameter(f"plan_vamp: obstacle {obs.name!r} of type {obs.type!r} is "
                                    "not supported (VAMP takes spheres, boxes, cylinders, capsules "
@@ -146,7 +156,7 @@ def vamp_environment(obstacles: Sequence[Obstacle], robot_module: Any) -> Any:
     return env
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class VampRun:
     """A :func:`run_vamp` result: the plan, and VAMP's own clocks.
 
@@ -197,6 +207,24 @@ def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
             a bad seed or iteration cap.
         StartInCollision: the start or the goal collides on apf3d's meshes.
     """
+    start, goal = _checked(scene, seed, max_iterations, max_samples)
+    module = vamp_robot(scene.robot)
+    env = vamp_environment(scene.obstacles, module)
+    if not _endpoints_free(module, env, start, goal):
+        return VampRun(_result(scene, start[None, :].copy(), False, 0, 0.0,
+                               "vamp:endpoint-in-collision"), 0.0)
+    search = _search(scene.robot, module, env, start, goal, seed, simplify, max_iterations,
+                     max_samples)
+    if search.path is None:
+        return VampRun(_result(scene, start[None, :].copy(), False, search.iterations,
+                               search.elapsed, "vamp"), search.own)
+    return VampRun(_result(scene, search.path, True, search.iterations, search.elapsed, "vamp"),
+                   search.own)
+
+
+def _checked(scene: Scene, seed: int, max_iterations: int, max_samples: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The start and joint goal, after the argument and endpoint checks of :func:`run_vamp`."""
     if scene.goal.q is None:
         raise InvalidParameter("plan_vamp supports joint goals only (goal.q), not position goals")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -208,14 +236,26 @@ def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
     start = robot.check_configuration(scene.start, "start")
     goal = robot.check_configuration(scene.goal.q, "goal.q")
     check_endpoints(scene)
-    vamp = import_vamp()
-    module = vamp_robot(robot)
-    env = vamp_environment(scene.obstacles, module)
-    q_start, q_goal = start.astype(np.float32), goal.astype(np.float32)
-    if not (module.validate(q_start, env) and module.validate(q_goal, env)):
-        return VampRun(_result(scene, start[None, :].copy(), False, 0, 0.0,
-                               "vamp:endpoint-in-collision"), 0.0)
+    return start, goal
 
+
+def _endpoints_free(module: Any, env: Any, start: np.ndarray, goal: np.ndarray) -> bool:
+    return bool(module.validate(start.astype(np.float32), env)
+                and module.validate(goal.astype(np.float32), env))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Search:
+    path: np.ndarray | None  # rows from start to goal (exactly), None when not solved
+    iterations: int
+    elapsed: float  # s, around the calls
+    own: float  # s, VAMP's own clocks
+
+
+def _search(robot: Robot, module: Any, env: Any, start: np.ndarray, goal: np.ndarray,
+            seed: int, simplify: bool, max_iterations: int, max_samples: int) -> _Search:
+    """VAMP's RRT-Connect (then its simplification) from ``start`` to ``goal`` in ``env``."""
+    vamp = import_vamp()
     settings = vamp.RRTCSettings()
     settings.range = float(vamp.ROBOT_RRT_RANGES.get(VAMP_ROBOTS[robot.name][0],
                                                      settings.range))
@@ -225,12 +265,12 @@ def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
     sampler.reset()
     sampler.skip(int(seed))
     t0 = time.perf_counter()
-    found = module.rrtc(q_start, q_goal, env, settings, sampler)
+    found = module.rrtc(start.astype(np.float32), goal.astype(np.float32), env, settings,
+                        sampler)
     elapsed = time.perf_counter() - t0
     own = found.nanoseconds * 1e-9
     if not found.solved:
-        return VampRun(_result(scene, start[None, :].copy(), False, int(found.iterations),
-                               elapsed, "vamp"), own)
+        return _Search(None, int(found.iterations), elapsed, own)
     vpath = found.path
     if simplify:
         t0 = time.perf_counter()
@@ -241,7 +281,113 @@ def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
     if len(path) < 2:
         path = np.vstack([start, goal])
     path[0], path[-1] = start, goal
-    return VampRun(_result(scene, path, True, int(found.iterations), elapsed, "vamp"), own)
+    return _Search(path, int(found.iterations), elapsed, own)
+
+
+def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 0,
+                    time_limit: float = 5.0) -> PlanResult:
+    """VAMP as a fast front end of an exact planner: VAMP searches with its spheres grown by
+    ``margin``, then apf3d makes the path exact and repairs what is not.
+
+    1. VAMP's RRT-Connect and simplification among the obstacles grown by ``margin`` (halved,
+       then 0, while the start or the goal collides in that model: grasps touch their objects).
+    2. Its rows are clamped into apf3d's joint limits (VAMP's Panda has wider ones); rows that
+       collide on the exact meshes are dropped.
+    3. Every edge between the rows left is checked on the exact meshes at
+       :data:`~apf3d.planning.hybrid.SAMPLING_RESOLUTION` (the configurations
+       :func:`validate_path` checks at that resolution); an edge that fails is planned again
+       between its ends by VAMP with its spheres grown by 2 and 4 ``margin`` (kept when every
+       edge of that passes the exact check), and else by
+       :func:`~apf3d.planning.rrtconnect.plan_rrtconnect` (OMPL, exact checks). When VAMP finds
+       no path at all, RRTConnect plans the whole problem.
+
+    Args:
+        scene: the problem (joint goal, static obstacles).
+        margin: growth (m) of the obstacles in VAMP's search.
+        seed: VAMP's Halton skip and the seed of the repairs.
+        time_limit: wall-clock budget (s) of the repairs.
+
+    Returns:
+        A :class:`~apf3d.result.PlanResult` as :func:`plan_vamp`'s; ``segments`` say which
+        edges are VAMP's (``"vamp"``) and which were repaired (``"rrtconnect"``);
+        ``planning_time_s`` is everything from building VAMP's environment to the last repair.
+
+    Raises:
+        InvalidParameter: as :func:`plan_vamp`, or a bad margin or time limit.
+        StartInCollision: the start or the goal collides on apf3d's meshes.
+    """
+    from apf3d.collision.validate import CollisionChecker
+    from apf3d.planning.hybrid import SAMPLING_RESOLUTION
+    from apf3d.planning.rrtconnect import plan_rrtconnect
+    from apf3d.planning.shortcut import segment_is_free
+
+    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float) \
+            or not math.isfinite(time_limit) or time_limit <= 0:
+        raise InvalidParameter(f"time_limit must be a positive number (s), got {time_limit!r}")
+    start, goal = _checked(scene, seed, MAX_ITERATIONS, MAX_SAMPLES)
+    robot = scene.robot
+    module = vamp_robot(robot)
+    t0 = time.perf_counter()
+    rows = np.vstack([start, goal])
+    iterations = 0
+    for m in (float(margin), float(margin) / 2.0, 0.0):
+        env = vamp_environment(scene.obstacles, module, margin=m)
+        if _endpoints_free(module, env, start, goal):
+            search = _search(robot, module, env, start, goal, seed, True, MAX_ITERATIONS,
+                             MAX_SAMPLES)
+            iterations = search.iterations
+            if search.path is not None:
+                rows = np.clip(search.path, robot.lower, robot.upper)
+            break
+    checker = CollisionChecker(robot, scene.obstacles)
+    rows = np.array([r for k, r in enumerate(rows)
+                     if k in (0, len(rows) - 1) or checker.first_collision(r) is None])
+    path: list[np.ndarray] = [start]
+    segments: list[tuple[str, int, int]] = []
+    solved = True
+    envs = {m: vamp_environment(scene.obstacles, module, margin=m)
+            for m in (2.0 * float(margin), 4.0 * float(margin)) if m > 0}
+
+    def exact(rows: np.ndarray) -> bool:
+        return all(segment_is_free(checker, a, b, SAMPLING_RESOLUTION, end_first=False)
+                   for a, b in zip(rows[:-1], rows[1:], strict=True))
+
+    for qa, qb in zip(rows[:-1], rows[1:], strict=True):
+        first = len(path) - 1
+        edge = np.vstack([qa, qb])
+        retry = edge if exact(edge) else None
+        if retry is None:
+            # VAMP again between the edge's ends, with its spheres grown more
+            for env in envs.values():
+                if _endpoints_free(module, env, qa, qb):
+                    again = _search(robot, module, env, qa, qb, seed, True, MAX_ITERATIONS,
+                                    MAX_SAMPLES)
+                    if again.path is not None:
+                        cand = np.clip(again.path, robot.lower, robot.upper)
+                        if exact(cand):
+                            retry = cand
+                            break
+        if retry is not None:
+            path.extend(retry[1:])
+            name = "vamp"
+        else:
+            left = time_limit - (time.perf_counter() - t0)
+            sub = None if left <= 0 else plan_rrtconnect(
+                dataclasses.replace(scene, start=qa, goal=Goal(q=qb)), time_limit=left,
+                seed=seed + len(segments), resolution=SAMPLING_RESOLUTION)
+            if sub is None or not sub.success:
+                solved = False
+                break
+            iterations += sub.iterations
+            path.extend(sub.path[1:])
+            name = "rrtconnect"
+        if segments and segments[-1][0] == name:
+            segments[-1] = (name, segments[-1][1], len(path) - 1)
+        else:
+            segments.append((name, first, len(path) - 1))
+    elapsed = time.perf_counter() - t0
+    result = _result(scene, np.array(path), solved, iterations, elapsed, "vamp")
+    return dataclasses.replace(result, segments=tuple(segments) or result.segments)
 
 
 def _result(scene: Scene, path: np.ndarray, solved: bool, iterations: int, elapsed: float,

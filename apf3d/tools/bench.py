@@ -27,7 +27,7 @@ from apf3d.problems.loading import load_any, robot_loads
 from apf3d.tools.executors import Pool, stream
 from apf3d.tools.journal import Journal, task_key
 
-PLANNERS = ("apf", "hybrid", "rrtconnect", "vamp")
+PLANNERS = ("apf", "hybrid", "rrtconnect", "vamp", "vamp-exact")
 
 #: Resolution (rad) of the tools' own re-validation of every success (``apf3d bench`` and
 #: ``apf3d stress``): half of :data:`apf3d.collision.validate.RESOLUTION`, the planners'.
@@ -193,6 +193,10 @@ def _run_planner(planner: str, scene: Any, options: dict[str, Any]
 
         run = run_vamp(scene, seed=int(options.get("seed", 0)))
         return run.result, {"own_time_s": run.own_time_s}
+    if planner == "vamp-exact":
+        from apf3d.planning.vamp import plan_vamp_exact
+
+        return plan_vamp_exact(scene, seed=int(options.get("seed", 0))), {}
     raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 
