@@ -5,7 +5,14 @@ runs VAMP's RRT-Connect and its path simplification on VAMP's model of the robot
 spheres, not the URDF's meshes), and then judges the path as apf3d judges every planner's path:
 :func:`apf3d.collision.validate.validate_path` on the exact meshes. A VAMP path that leaves
 apf3d's joint limits (VAMP's Panda has the older, wider limits of the MotionBenchMaker URDF) or
-collides with the meshes is REACHED but not a success.
+collides with the meshes is REACHED but not a success. VAMP's paths are a few long straight
+edges, so they are validated at 0.005 rad (:data:`~apf3d.planning.hybrid.SAMPLING_RESOLUTION`,
+as RRTConnect's), not at validate_path's default 0.01 rad: at 0.01 rad one VAMP path of the
+MotionBenchMaker benchmark passed and then failed the benchmark's re-check at 0.005 rad.
+
+:func:`plan_vamp_exact` uses VAMP as the fast front end of an exact planner: VAMP searches among
+obstacles grown by a margin, apf3d checks every edge of its path on the exact meshes and
+re-plans the edges that fail (VAMP with a larger margin, else OMPL RRTConnect).
 
 VAMP is optional and not on PyPI as a wheel: ``vamp-planner`` is a source package whose build
 downloads its C++ dependencies (docs/benchmarks.md describes an offline build). It is imported
@@ -36,9 +43,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from apf3d.collision.validate import RESOLUTION, validate_path
+from apf3d.collision.validate import validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
+from apf3d.planning.hybrid import SAMPLING_RESOLUTION
 from apf3d.problems.checks import check_endpoints
 from apf3d.problems.scene import Goal, Scene
 from apf3d.result import PlanResult, PlanStatus, Validation
@@ -197,7 +205,7 @@ def run_vamp(scene: Scene, *, seed: int = 0, simplify: bool = True,
         REACHED when VAMP found a path, else MAX_ITERATIONS with the start only (also when the
         start or goal collides in VAMP's sphere model, segment
         ``"vamp:endpoint-in-collision"``). ``success`` = REACHED, the path within apf3d's joint
-        limits and passing :func:`validate_path`; a path outside the limits gets a
+        limits and passing :func:`validate_path` at 0.005 rad; a path outside the limits gets a
         ``Validation(valid=False, checks=0)`` without a collision. ``planning_time_s`` is
         VAMP's search plus simplification, measured around the two calls (the environment's
         construction excluded). ``clearance`` as in :func:`apf3d.plan_rrtconnect`.
@@ -298,8 +306,8 @@ def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 
        :func:`validate_path` checks at that resolution); an edge that fails is planned again
        between its ends by VAMP with its spheres grown by 2 and 4 ``margin`` (kept when every
        edge of that passes the exact check), and else by
-       :func:`~apf3d.planning.rrtconnect.plan_rrtconnect` (OMPL, exact checks). When VAMP finds
-       no path at all, RRTConnect plans the whole problem.
+       :func:`~apf3d.planning.rrtconnect.plan_rrtconnect` (OMPL, exact checks; not shortcut).
+       When VAMP finds no path at all, RRTConnect plans the whole problem.
 
     Args:
         scene: the problem (joint goal, static obstacles).
@@ -317,7 +325,6 @@ def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 
         StartInCollision: the start or the goal collides on apf3d's meshes.
     """
     from apf3d.collision.validate import CollisionChecker
-    from apf3d.planning.hybrid import SAMPLING_RESOLUTION
     from apf3d.planning.rrtconnect import plan_rrtconnect
     from apf3d.planning.shortcut import segment_is_free
 
@@ -374,7 +381,7 @@ def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 
             left = time_limit - (time.perf_counter() - t0)
             sub = None if left <= 0 else plan_rrtconnect(
                 dataclasses.replace(scene, start=qa, goal=Goal(q=qb)), time_limit=left,
-                seed=seed + len(segments), resolution=SAMPLING_RESOLUTION)
+                seed=seed + len(segments), resolution=SAMPLING_RESOLUTION, simplify=False)
             if sub is None or not sub.success:
                 solved = False
                 break
@@ -396,7 +403,7 @@ def _result(scene: Scene, path: np.ndarray, solved: bool, iterations: int, elaps
     if robot.first_outside_limits(path) is not None:
         validation = Validation(valid=False, checks=0)
     else:
-        validation = validate_path(robot, scene, path, resolution=RESOLUTION)
+        validation = validate_path(robot, scene, path, resolution=SAMPLING_RESOLUTION)
     goal = np.asarray(scene.goal.q, dtype=float)
     return PlanResult(
         status=PlanStatus.REACHED if solved else PlanStatus.MAX_ITERATIONS,
