@@ -352,12 +352,11 @@ def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 
     path: list[np.ndarray] = [start]
     segments: list[tuple[str, int, int]] = []
     solved = True
-    envs = {m: vamp_environment(scene.obstacles, module, margin=m)
-            for m in (2.0 * float(margin), 4.0 * float(margin)) if m > 0}
+    grown: dict[float, Any] = {}  # the environments of the edge repairs, built when needed
 
-    def exact(rows: np.ndarray) -> bool:
+    def exact(part: np.ndarray) -> bool:
         return all(segment_is_free(checker, a, b, SAMPLING_RESOLUTION, end_first=False)
-                   for a, b in zip(rows[:-1], rows[1:], strict=True))
+                   for a, b in zip(part[:-1], part[1:], strict=True))
 
     for qa, qb in zip(rows[:-1], rows[1:], strict=True):
         first = len(path) - 1
@@ -365,7 +364,10 @@ def plan_vamp_exact(scene: Scene, *, margin: float = REPAIR_MARGIN, seed: int = 
         retry = edge if exact(edge) else None
         if retry is None:
             # VAMP again between the edge's ends, with its spheres grown more
-            for env in envs.values():
+            for m in (2.0 * float(margin), 4.0 * float(margin)) if margin > 0 else ():
+                if m not in grown:
+                    grown[m] = vamp_environment(scene.obstacles, module, margin=m)
+                env = grown[m]
                 if _endpoints_free(module, env, qa, qb):
                     again = _search(robot, module, env, qa, qb, seed, True, MAX_ITERATIONS,
                                     MAX_SAMPLES)
