@@ -253,3 +253,15 @@ def test_vamp_exact_returns_exact_paths() -> None:
         assert validate_path(scene.robot, scene, result.path, 0.005).valid
         assert result.segments[0][1] == 0 and result.segments[-1][2] == len(result.path) - 1
         assert {name for name, _, _ in result.segments} <= {"vamp", "rrtconnect"}
+
+
+def test_vamps_cuboid_axes_are_the_obstacles_axes() -> None:
+    vamp = pytest.importorskip("vamp")
+    quat = np.array([0.2, -0.4, 0.7, 0.5]) / np.linalg.norm([0.2, -0.4, 0.7, 0.5])
+    obs = Obstacle(name="b", type="box", position=np.zeros(3), quaternion_xyzw=quat,
+                   half_extents=np.ones(3))
+    cub = vamp.Cuboid([0.0, 0.0, 0.0], pv.euler_xyz(obs), [1.0, 1.0, 1.0])
+    axes = np.array([[cub.axis_1_x, cub.axis_1_y, cub.axis_1_z],
+                     [cub.axis_2_x, cub.axis_2_y, cub.axis_2_z],
+                     [cub.axis_3_x, cub.axis_3_y, cub.axis_3_z]]).T
+    np.testing.assert_allclose(axes, obs.placement.rotation, atol=1e-6)  # VAMP stores floats
