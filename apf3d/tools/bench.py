@@ -27,7 +27,7 @@ from apf3d.problems.loading import load_any, robot_loads
 from apf3d.tools.executors import Pool, stream
 from apf3d.tools.journal import Journal, task_key
 
-PLANNERS = ("apf", "hybrid", "rrtconnect")
+PLANNERS = ("apf", "hybrid", "rrtconnect", "vamp", "vamp-exact")
 
 #: Resolution (rad) of the tools' own re-validation of every success (``apf3d bench`` and
 #: ``apf3d stress``): half of :data:`apf3d.collision.validate.RESOLUTION`, the planners'.
@@ -130,7 +130,7 @@ def run_task(task: Task) -> dict[str, Any]:
 
     try:
         scene = load_problem_entry(task.file, task.index)
-        result = _run_planner(task.planner, scene, dict(task.options))
+        result, extra = _run_planner(task.planner, scene, dict(task.options))
     except (Apf3dError, ValueError, TypeError) as exc:
         # invalid input of one problem: reported, never fatal for the whole benchmark
         return {"set": Path(task.file).stem, "name": f"{Path(task.file).stem}[{task.index}]",
@@ -151,29 +151,52 @@ def run_task(task: Task) -> dict[str, Any]:
         "false_success": false_success,
         "verified_against_original": verified,
         "collision": str(result.validation.collision) if result.validation.collision else None,
+        "rejected": _rejection(scene.robot, result),
         "planning_time_s": result.planning_time_s, "iterations": result.iterations,
         "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,
         "escapes": len(result.events),
         "strategies": sorted({name for name, _, _ in result.segments}),
         "path": result.path.tolist(),
+        **extra,
     }
 
 
-def _run_planner(planner: str, scene: Any, options: dict[str, Any]) -> Any:
+def _rejection(robot: Any, result: Any) -> str | None:
+    """Why exact validation rejected a path that reached the goal (``"collision"`` on the exact
+    meshes, or ``"joint limits"``: the planner's model has other limits), else None."""
+    if result.success or result.status.value != "REACHED":
+        return None
+    if result.validation.collision is not None:
+        return "collision"
+    return "joint limits" if robot.first_outside_limits(result.path) is not None else "invalid"
+
+
+def _run_planner(planner: str, scene: Any, options: dict[str, Any]
+                 ) -> tuple[Any, dict[str, Any]]:
+    """The planner's result, and the row's planner-specific fields (VAMP's own clock)."""
     from apf3d.planning.apf import plan
 
     if planner == "apf":
-        return plan(scene, options or None)
+        return plan(scene, options or None), {}
     if planner == "hybrid":
         from apf3d.planning.hybrid import plan_hybrid
 
-        return plan_hybrid(scene, options or None)
+        return plan_hybrid(scene, options or None), {}
     if planner == "rrtconnect":
         from apf3d.planning.hybrid import SAMPLING_RESOLUTION
         from apf3d.planning.rrtconnect import plan_rrtconnect
 
         return plan_rrtconnect(scene, seed=int(options.get("seed", 0)),
-                               resolution=SAMPLING_RESOLUTION)
+                               resolution=SAMPLING_RESOLUTION), {}
+    if planner == "vamp":
+        from apf3d.planning.vamp import run_vamp
+
+        run = run_vamp(scene, seed=int(options.get("seed", 0)))
+        return run.result, {"own_time_s": run.own_time_s}
+    if planner == "vamp-exact":
+        from apf3d.planning.vamp import plan_vamp_exact
+
+        return plan_vamp_exact(scene, seed=int(options.get("seed", 0))), {}
     raise Apf3dError(f"unknown planner {planner!r}; valid: {', '.join(PLANNERS)}")
 
 
@@ -274,6 +297,7 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
     valid = [p for p in items if p["status"] != "INVALID"]
     solved = [p for p in valid if p["success"]]
     times = np.array([p["planning_time_s"] for p in solved], dtype=float)
+    own = np.array([p["own_time_s"] for p in solved if "own_time_s" in p], dtype=float)
     lengths = np.array([p["path_length_rad"] for p in solved], dtype=float)
     clear = np.array([p["min_clearance_m"] for p in solved], dtype=float)
     return {
@@ -281,10 +305,14 @@ def _summary(items: list[dict[str, Any]]) -> dict[str, Any]:
         "solved_pct": 100.0 * len(solved) / len(valid) if valid else 0.0,
         "false_successes": sum(1 for p in valid if p.get("false_success")),
         "crashes": sum(1 for p in valid if p["status"] == "CRASH"),
+        "reached": sum(1 for p in valid if p["status"] == "REACHED"),
         "reached_but_colliding": sum(1 for p in valid
                                      if p["status"] == "REACHED" and not p["success"]),
+        "rejected_for_limits": sum(1 for p in valid if p.get("rejected") == "joint limits"),
         "median_time_s": float(np.median(times)) if times.size else None,
         "p95_time_s": float(np.percentile(times, 95)) if times.size else None,
+        "median_own_time_s": float(np.median(own)) if own.size else None,
+        "p95_own_time_s": float(np.percentile(own, 95)) if own.size else None,
         "median_path_length_rad": float(np.median(lengths)) if lengths.size else None,
         "min_clearance_m": float(clear.min()) if clear.size else None,
         "mean_escapes": float(np.mean([p.get("escapes", 0) for p in valid])) if valid else 0.0,
@@ -312,20 +340,42 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
 
 
 def format_comparison(runs: dict[str, dict[str, Any]]) -> str:
-    """Planners side by side on the same problems (the ``all`` rows), with median speed-ups."""
-    lines = [f"{'planner':<12} {'solved':>8} {'median ms':>10} {'p95 ms':>9} {'path rad':>9} "
-             f"{'escapes':>7} {'false succ':>10}"]
-    for name, run in runs.items():
-        s = run["summary"]["all"]
+    """Planners side by side on the same problems (the ``all`` rows): solved share, median and
+    p95 planning times and their ratios to the reference planner (``vamp`` when it ran, else the
+    first), and how many of the paths each planner returned (REACHED) exact validation rejected
+    ("rejected": collisions on the meshes, and of them "limits": outside the joint limits).
+    Medians and p95s are over each planner's own successes."""
+    names = list(runs)
+    ref = "vamp" if "vamp" in runs else names[0]
+    base = runs[ref]["summary"]["all"]
+    head = (f"{'planner':<12} {'solved':>8} {'median ms':>10} {'p95 ms':>9} "
+            f"{'x median':>9} {'x p95':>8} {'path rad':>9} {'escapes':>7} {'reached':>7} "
+            f"{'rejected':>14} {'limits':>6} {'false succ':>10}")
+    lines = [head, "-" * len(head)]
+    for name in names:
+        s = runs[name]["summary"]["all"]
+        bad = s["reached_but_colliding"]
+        share = f"{bad} ({100.0 * bad / s['reached']:.1f}%)" if s.get("reached") else "-"
         lines.append(f"{name:<12} {s['solved_pct']:>7.1f}% {_ms(s['median_time_s']):>10} "
-                     f"{_ms(s['p95_time_s']):>9} {_num(s['median_path_length_rad'], 2):>9} "
-                     f"{s.get('mean_escapes', 0.0):>7.1f} {s['false_successes']:>10}")
-    base = runs.get("rrtconnect", {}).get("summary", {}).get("all", {}).get("median_time_s")
-    for name, run in runs.items():
-        t = run["summary"]["all"]["median_time_s"]
-        if base and t and name != "rrtconnect":
-            lines.append(f"median speed-up of {name} over rrtconnect: {base / t:.1f}x")
+                     f"{_ms(s['p95_time_s']):>9} "
+                     f"{_ratio(s['median_time_s'], base['median_time_s']):>9} "
+                     f"{_ratio(s['p95_time_s'], base['p95_time_s']):>8} "
+                     f"{_num(s['median_path_length_rad'], 2):>9} "
+                     f"{s.get('mean_escapes', 0.0):>7.1f} {s.get('reached', 0):>7} {share:>14} "
+                     f"{s.get('rejected_for_limits', 0):>6} {s['false_successes']:>10}")
+    for name in names:
+        s = runs[name]["summary"]["all"]
+        if s.get("median_own_time_s") is not None:
+            lines.append(f"{name}'s own clock (search + simplify, without its buffer setup and "
+                         f"the Python call): median {1e6 * s['median_own_time_s']:.0f} us, p95 "
+                         f"{1e6 * s['p95_own_time_s']:.0f} us")
+    lines.append(f"x median, x p95: planning time over {ref}'s (medians and p95s of each "
+                 "planner's own successes); rejected: returned paths that fail exact validation")
     return "\n".join(lines)
+
+
+def _ratio(x: float | None, ref: float | None) -> str:
+    return "-" if x is None or not ref else f"{x / ref:.1f}x"
 
 
 def _ms(x: float | None) -> str:
