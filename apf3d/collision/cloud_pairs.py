@@ -17,6 +17,11 @@ from apf3d.geometry import gjk
 from apf3d.geometry.pointcloud import PointCloud, box_segment_bound2, segment_point_distance2
 from apf3d.geometry.shapes import make_shape
 
+#: tree levels below which the search tests points rather than nodes (2: buckets of 4 leaves)
+BUCKET = 2
+#: added to a node's level once its heap key includes its polytope bound
+REFINED = 64
+
 
 def cloud_bound(cloud: PointCloud) -> tuple[np.ndarray, float, np.ndarray]:
     """(half extents, radius, centre) of the broad-phase bound of a cloud: its points' box
@@ -96,18 +101,13 @@ def _node_dop_gap(box, planes):  # pragma: no cover - compiled
     return best * (1.0 - 1e-9) - 1e-12
 
 
-@njit(cache=True)
-def _node_bound(node, ax, ay, az, ux, uy, uz, uu, slo, shi, reach, planes, pr
-                ):  # pragma: no cover - compiled
+@njit(cache=True, inline="always")
+def _capsule_bound(node, ax, ay, az, ux, uy, uz, uu, slo, shi, reach
+                   ):  # pragma: no cover - compiled
     """A lower bound (m) of the signed distance between a point ball in the tree node ``node``
-    and a robot shape: the larger of the node's distance to the shape's capsule (segment
-    ``a + t u`` grown by ``reach`` = capsule radius + point radius) and, when positive, to
-    its polytope (``planes``) minus the point radius."""
-    cap = np.sqrt(box_segment_bound2(node, ax, ay, az, ux, uy, uz, uu, slo, shi)) - reach
-    gap = _node_dop_gap(node, planes)
-    if gap > 0.0 and gap - pr > cap:
-        return gap - pr
-    return cap
+    and a robot shape: the node's distance to the shape's bounding capsule (segment
+    ``a + t u`` grown by ``reach`` = capsule radius + point radius)."""
+    return np.sqrt(box_segment_bound2(node, ax, ay, az, ux, uy, uz, uu, slo, shi)) - reach
 
 
 @njit(cache=True)
@@ -155,8 +155,7 @@ def cloud_pairs(homogeneous, rob, rob_joint, idx, points, boxes, offsets, leaf, 
                               + h[r, 3])
         caps[k, 6] = rob[s, 10]
     dist, p1, p2, normal = _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot,
-                                          trans, dops, table, verts, graph,
-                                          np.full(n_k, cutoff))
+                                          trans, dops, table, verts, graph, cutoff)
     hit = np.flatnonzero(np.isfinite(dist))
     m = hit.shape[0]
     joint = np.empty(m, np.int64)
@@ -168,27 +167,73 @@ def cloud_pairs(homogeneous, rob, rob_joint, idx, points, boxes, offsets, leaf, 
             np.zeros(m, np.bool_), m < n_k)
 
 
+@njit(cache=True, inline="always")
+def _heap_push(keys, levs, idxs, size, key, lev, j):  # pragma: no cover - compiled
+    """Push (key, lev, j) on the binary min-heap ``keys[:size]`` (capacity checked by the
+    caller); returns the new size."""
+    c = size
+    while c > 0:
+        parent = (c - 1) >> 1
+        if keys[parent] <= key:
+            break
+        keys[c], levs[c], idxs[c] = keys[parent], levs[parent], idxs[parent]
+        c = parent
+    keys[c], levs[c], idxs[c] = key, lev, j
+    return size + 1
+
+
+@njit(cache=True, inline="always")
+def _heap_pop(keys, levs, idxs, size):  # pragma: no cover - compiled
+    """Remove the root of the min-heap ``keys[:size]`` (read by the caller first); returns the
+    new size."""
+    size -= 1
+    key, lev, j = keys[size], levs[size], idxs[size]
+    c = 0
+    while True:
+        child = 2 * c + 1
+        if child >= size:
+            break
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= key:
+            break
+        keys[c], levs[c], idxs[c] = keys[child], levs[child], idxs[child]
+        c = child
+    keys[c], levs[c], idxs[c] = key, lev, j
+    return size
+
+
+@njit(cache=True)
+def _grown(keys, levs, idxs):  # pragma: no cover - compiled
+    """The heap arrays with twice the capacity (contents kept)."""
+    n = keys.shape[0]
+    k2, l2, i2 = np.empty(2 * n), np.empty(2 * n, np.int64), np.empty(2 * n, np.int64)
+    k2[:n], l2[:n], i2[:n] = keys, levs, idxs
+    return k2, l2, i2
+
+
 @njit(cache=True)
 def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, dops, table,
-                   verts, graph, ceiling):  # pragma: no cover - compiled
-    """Per robot shape ``shapes[k]``: the cloud point whose ball is nearest to the shape among
-    the points whose capsule distance is at most ``ceiling[k]`` (m), and min(its distance,
-    ``ceiling[k]``): a lower bound of the shape's distance to the cloud, exact when the
-    nearest point's capsule distance is within the ceiling. Returns (distance (K,), inf where
-    no point is under the ceiling; point on the shape (K, 3); point on the ball (K, 3); unit
-    normal from the ball to the shape (K, 3)).
+                   verts, graph, cutoff):  # pragma: no cover - compiled
+    """Per robot shape ``shapes[k]``: the cloud point whose ball is nearest to the shape, and
+    its distance, when at most ``cutoff`` (m). Returns (distance (K,), inf where no point is
+    within the cutoff; point on the shape (K, 3); point on the ball (K, 3); unit normal from
+    the ball to the shape (K, 3)).
 
-    Branch and bound on the cloud's tree (:class:`~apf3d.geometry.pointcloud.PointCloud`)
-    with the shape's bounding capsule ``caps[k]`` (world ends 0:3, 3:6, radius 6) as the bound:
-    a node is pruned when its box is farther from the capsule, or from the shape's polytope
-    (``dops``, :attr:`DistanceGeometry.robot_dops`), than the best exact distance so far; a
-    point is refined only when its capsule distance and its polytope bound are both below the
-    best; the refinement is the exact ball-to-shape
-    distance by GJK (:func:`_point_to_shape`, stopped as soon as it proves a point farther
-    than the best). A core within gjk.CONTACT of the shape or inside it (penetration) gets its
-    capsule distance (a lower bound: the capsule contains the shape) and the normal from the
-    point to the capsule's axis; once a penetration is found, the points still to visit are
-    taken by their capsule distance (so a link deep in a cloud costs no GJK per point).
+    Best-first branch and bound on the cloud's tree
+    (:class:`~apf3d.geometry.pointcloud.PointCloud`): one min-heap holds tree nodes and single
+    points keyed by a lower bound of their distance to the shape, the larger of the distance
+    to the shape's bounding capsule ``caps[k]`` (world ends 0:3, 3:6, radius 6) and to its
+    polytope (``dops``, :attr:`DistanceGeometry.robot_dops`); nothing whose bound exceeds the
+    best exact distance so far is pushed, and the search ends when the smallest bound left
+    does. A point is refined, by the exact ball-to-shape distance of GJK
+    (:func:`_point_to_shape`, stopped as soon as it proves the point farther than the best),
+    only when it is popped: so only the points whose bound is below the nearest distance cost
+    a GJK, whatever the tree's order. A core within gjk.CONTACT of the shape or inside it
+    (penetration) gets its capsule distance (a lower bound: the capsule contains the shape)
+    and the normal from the point to the capsule's axis; once a penetration is found, the
+    points still to visit are taken by their capsule distance (so a link deep in a cloud costs
+    no GJK per point).
     """
     n = points.shape[0]
     n_k = shapes.shape[0]
@@ -205,16 +250,14 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, d
     w1, w2, wn = np.zeros(3), np.zeros(3), np.zeros(3)
     point_row = np.zeros(5)
     eye = np.eye(3)
-    stack_lev = np.empty(64 * levels + 2, np.int64)
-    stack_idx = np.empty(64 * levels + 2, np.int64)
-    stack_lb = np.empty(64 * levels + 2)
+    keys, levs, idxs = np.empty(256), np.empty(256, np.int64), np.empty(256, np.int64)
     slo, shi = np.empty(3), np.empty(3)
     planes = np.empty((dops.shape[1], 4))
     for k in range(n_k):
         s = shapes[k]
         _place_dop(dops[s], rot[s], trans[s], planes)
         reach = caps[k, 6] + pr
-        best = ceiling[k]
+        best = cutoff
         found = False
         ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
         ux, uy, uz = caps[k, 3] - ax, caps[k, 4] - ay, caps[k, 5] - az
@@ -222,67 +265,73 @@ def _cloud_nearest(points, boxes, offsets, leaf, pr, shapes, caps, rot, trans, d
         for c in range(3):
             slo[c] = min(caps[k, c], caps[k, 3 + c])
             shi[c] = max(caps[k, c], caps[k, 3 + c])
-        stack_lev[0], stack_idx[0] = levels - 1, 0
-        stack_lb[0] = _node_bound(boxes[offsets[levels - 1]], ax, ay, az, ux, uy, uz, uu, slo,
-                                  shi, reach, planes, pr)
-        sp = 1
-        while sp > 0:
-            sp -= 1
-            lev, j = stack_lev[sp], stack_idx[sp]
-            if stack_lb[sp] > best:
+        size = 0
+        lb = _capsule_bound(boxes[offsets[levels - 1]], ax, ay, az, ux, uy, uz, uu, slo, shi,
+                            reach)
+        if lb <= best:
+            size = _heap_push(keys, levs, idxs, size, lb, levels - 1, 0)
+        while size > 0:
+            lb, lev, j = keys[0], levs[0], idxs[0]
+            if lb > best or (found and lb == best):
+                break  # every bound left is at least this one
+            size = _heap_pop(keys, levs, idxs, size)
+            if lev < 0:  # a single point: refine it
+                p = points[j]
+                d2, t = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, p[0], p[1], p[2])
+                lower = np.sqrt(d2) - reach
+                if best < 0.0:  # a penetration is known: deeper ones by their capsule
+                    d = np.nan
+                else:
+                    d = _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges,
+                                        point_row, eye, q1, q2, guess, work, sel, w1, w2, wn,
+                                        best)
+                if np.isnan(d):  # touching or inside: the capsule's depth and axis
+                    d = lower
+                    fx, fy, fz = ax + t * ux - p[0], ay + t * uy - p[1], az + t * uz - p[2]
+                    norm = np.sqrt(fx * fx + fy * fy + fz * fz)
+                    if norm > 0.0:
+                        wn[0], wn[1], wn[2] = -fx / norm, -fy / norm, -fz / norm
+                    else:
+                        wn[0], wn[1], wn[2] = 0.0, 0.0, 1.0
+                    for r in range(3):
+                        w1[r] = p[r]
+                        w2[r] = p[r]
+                if d < best or (not found and d <= best):
+                    best = d
+                    found = True
+                    dist[k] = d
+                    for r in range(3):
+                        p1[k, r], p2[k, r], normal[k, r] = w1[r], w2[r], wn[r]
                 continue
-            if lev == 0:
-                for i in range(j * leaf, min((j + 1) * leaf, n)):
-                    d2, t = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[i, 0],
+            if keys.shape[0] < size + max(leaf << BUCKET, 2):
+                keys, levs, idxs = _grown(keys, levs, idxs)
+            if lev < REFINED:  # keyed by its capsule bound: add the polytope's, look again
+                gap = _node_dop_gap(boxes[offsets[lev] + j], planes) - pr
+                if gap > lb:
+                    if gap <= best:
+                        size = _heap_push(keys, levs, idxs, size, gap, lev + REFINED, j)
+                    continue
+            else:
+                lev -= REFINED
+            if lev <= BUCKET:  # a bucket of leaves: its points, by their own bounds
+                span = leaf << lev
+                for i in range(j * span, min((j + 1) * span, n)):
+                    d2, _ = segment_point_distance2(ax, ay, az, ux, uy, uz, uu, points[i, 0],
                                                     points[i, 1], points[i, 2])
                     lower = np.sqrt(d2) - reach
                     if lower > best or (found and lower == best):
                         continue
-                    p = points[i]
-                    gap = _point_dop_gap(p, planes)
-                    if gap > 0.0 and gap - pr > best:  # outside the box: a lower bound
-                        continue
-                    if best < 0.0:  # a penetration is known: deeper ones by their capsule
-                        d = np.nan
-                    else:
-                        d = _point_to_shape(s, p, pr, rot, trans, table, verts, starts, edges,
-                                            point_row, eye, q1, q2, guess, work, sel, w1, w2,
-                                            wn, best)
-                    if np.isnan(d):  # touching or inside: the capsule's depth and axis
-                        d = lower
-                        fx, fy, fz = ax + t * ux - p[0], ay + t * uy - p[1], az + t * uz - p[2]
-                        norm = np.sqrt(fx * fx + fy * fy + fz * fz)
-                        if norm > 0.0:
-                            wn[0], wn[1], wn[2] = -fx / norm, -fy / norm, -fz / norm
-                        else:
-                            wn[0], wn[1], wn[2] = 0.0, 0.0, 1.0
-                        for r in range(3):
-                            w1[r] = p[r]
-                            w2[r] = p[r]
-                    if d < best or (not found and d <= best):
-                        best = d
-                        found = True
-                        dist[k] = d
-                        for r in range(3):
-                            p1[k, r], p2[k, r], normal[k, r] = w1[r], w2[r], wn[r]
+                    gap = _point_dop_gap(points[i], planes) - pr
+                    if gap > lower:  # outside the polytope: a tighter lower bound
+                        if gap > best:
+                            continue
+                        lower = gap
+                    size = _heap_push(keys, levs, idxs, size, lower, -1, i)
                 continue
             below = offsets[lev - 1]
-            c0 = 2 * j
-            lb0 = _node_bound(boxes[below + c0], ax, ay, az, ux, uy, uz, uu, slo, shi, reach,
-                              planes, pr)
-            if c0 + 1 < offsets[lev] - below:
-                lb1 = _node_bound(boxes[below + c0 + 1], ax, ay, az, ux, uy, uz, uu, slo, shi,
-                                  reach, planes, pr)
-                # the farther child first on the stack, so that the nearer is searched first
-                far, near, lb_far, lb_near = (c0 + 1, c0, lb1, lb0) if lb0 <= lb1 else \
-                    (c0, c0 + 1, lb0, lb1)
-                if lb_far <= best:
-                    stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, far, lb_far
-                    sp += 1
-                if lb_near <= best:
-                    stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, near, lb_near
-                    sp += 1
-            elif lb0 <= best:
-                stack_lev[sp], stack_idx[sp], stack_lb[sp] = lev - 1, c0, lb0
-                sp += 1
+            for c in range(2 * j, min(2 * j + 2, offsets[lev] - below)):
+                lb = _capsule_bound(boxes[below + c], ax, ay, az, ux, uy, uz, uu, slo, shi,
+                                    reach)
+                if lb <= best:
+                    size = _heap_push(keys, levs, idxs, size, lb, lev - 1, c)
     return dist, p1, p2, normal
