@@ -196,17 +196,24 @@ class CollisionChecker:
     def _mesh_touches(self, g: int, cloud: Obstacle, points: np.ndarray, dist: np.ndarray,
                       rot: np.ndarray, trans: np.ndarray) -> bool:
         """Whether link g touches one of ``points`` (their balls touch its convex shape): a
-        primitive does; a mesh (a BVH) when coal's sphere-vs-BVH check says so."""
+        primitive does; a mesh (a BVH) when coal's sphere-vs-BVH check says so for one of
+        them. The points whose centres lie nearest the convex shape's surface are tried first
+        (``|dist + radius|`` ascending): a ball deep inside the shape meets no triangle of the
+        mesh, so when a link is deep in a cloud the deepest points are the last to say yes
+        (the answer does not depend on the order, only the number of coal calls)."""
         mesh = self._meshes[g]
         if mesh is None:
             return True
-        ball = coal.Sphere(max(cloud.cloud.point_radius, 1e-12))
+        radius = max(cloud.cloud.point_radius, 1e-12)
+        ball = coal.Sphere(radius)
         link = coal.Transform3s(rot, trans)
+        at = coal.Transform3s()
         request = coal.CollisionRequest()
-        for k in np.argsort(dist, kind="stable").tolist():
-            result = coal.CollisionResult()
-            if coal.collide(mesh, link, ball, coal.Transform3s(np.eye(3), points[k]), request,
-                            result):
+        result = coal.CollisionResult()
+        for k in np.argsort(np.abs(dist + radius), kind="stable").tolist():
+            at.setTranslation(points[k])
+            result.clear()
+            if coal.collide(mesh, link, ball, at, request, result):
                 return True
         return False
 

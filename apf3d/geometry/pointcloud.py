@@ -649,6 +649,12 @@ def _hull_distance(q, verts, tris, normals, offs, limit):  # pragma: no cover - 
         worst = max(worst, s)
     if worst <= 0.0 or worst > limit:
         return worst
+    return _nearest_triangle(q, verts, tris, normals, offs)
+
+
+@njit(cache=True)
+def _nearest_triangle(q, verts, tris, normals, offs):  # pragma: no cover - compiled
+    """Distance from q to the nearest triangle of a hull (local frame)."""
     best = np.inf
     for f in range(tris.shape[0]):
         v0, v1, v2 = verts[tris[f, 0]], verts[tris[f, 1]], verts[tris[f, 2]]
@@ -777,18 +783,21 @@ def _clear(points, order, boxes, offsets, leaf, a, b, reach, g, budget, last_a, 
 
 @njit(cache=True)
 def _separating_facet(q, normals, offs, limit, start):  # pragma: no cover - compiled
-    """A facet whose plane is farther than ``limit`` from q (then so is the convex hull, which
-    lies behind every facet plane), tried from ``start`` on (the last one found: neighbouring
-    points share it); -1 when there is none."""
+    """(f, worst): a facet f whose plane is farther than ``limit`` from q (then so is the
+    convex hull, which lies behind every facet plane), tried from ``start`` on (the last one
+    found: neighbouring points share it); (-1, the largest facet-plane distance) when there is
+    none."""
     m = normals.shape[0]
+    worst = -np.inf
     for i in range(m):
         f = start + i
         if f >= m:
             f -= m
         s = normals[f, 0] * q[0] + normals[f, 1] * q[1] + normals[f, 2] * q[2] - offs[f]
         if s > limit:
-            return f
-    return -1
+            return f, s
+        worst = max(worst, s)
+    return -1, worst
 
 
 @njit(cache=True)
@@ -830,11 +839,15 @@ def _link_candidates(points, order, boxes, offsets, leaf, point_radius, rots, tr
                 q[k] = (rot[0, k] * (p[0] - t[0]) + rot[1, k] * (p[1] - t[1])
                         + rot[2, k] * (p[2] - t[2]))
             if kind[g] == 4:
-                witness = _separating_facet(q, ns, os, limit, witness)
+                witness, worst = _separating_facet(q, ns, os, limit, witness)
                 if witness >= 0:
                     continue  # a facet plane farther than the limit: the hull is too
                 witness = 0
-            d = _local_distance(q, kind[g], params[g], vs, fs, ns, os, limit) - point_radius
+                # inside: the largest facet-plane distance; else the nearest triangle
+                d = (worst if worst <= 0.0 else _nearest_triangle(q, vs, fs, ns, os)
+                     ) - point_radius
+            else:
+                d = _local_distance(q, kind[g], params[g], vs, fs, ns, os, limit) - point_radius
             if d <= 0.0:
                 keep[m], dist[m] = near[j], d
                 m += 1
