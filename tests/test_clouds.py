@@ -307,6 +307,38 @@ def test_planner_distances_match_the_exact_link_distances(name: str) -> None:
                                           getattr(contacts, field)[env])
 
 
+def test_planner_distances_near_a_dense_surface_match_the_exact_ones(panda: Robot) -> None:
+    """The best-first search near dense surfaces (thousands of points within the influence
+    distance, so its heap grows): every link's distance is the exact ball-to-hull one (to
+    1e-9 m) when separated, and no shallower than the exact depth when not."""
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(5):
+        q = rng.uniform(panda.lower, panda.upper)
+        a, b, r = panda.link_capsules(q)
+        k = int(rng.integers(2, len(a)))
+        centre = 0.5 * (a[k] + b[k]) + rng.uniform(-0.05, 0.05, 3)
+        cloud = box_points(centre.tolist(), [0.12, 0.12, 0.12], 0.006)  # ~4000 points
+        obstacle = Obstacle.point_cloud(cloud, point_radius=0.003)
+        dm = DistanceModel(panda, [obstacle], influence_distance=0.1)
+        dm.update(q)
+        contacts = dm.contacts()
+        exact = exact_link_distances(panda, obstacle, q, 0.3)
+        env = ~contacts.is_self
+        got = dict(zip(contacts.pair[env].tolist(), contacts.distance[env].tolist(),
+                       strict=True))
+        for g, d in enumerate(exact):
+            if d <= 0.1 - 1e-9:
+                assert g in got, (g, d)
+            if g in got:
+                checked += 1
+                if d > 1e-4:
+                    assert abs(got[g] - d) <= 1e-9, (g, got[g], d)
+                else:
+                    assert got[g] <= d + 1e-12, (g, got[g], d)
+    assert checked >= 10
+
+
 def test_clouds_mix_with_primitives(panda: Robot) -> None:
     q = np.array(START)
     ball = Obstacle(name="ball", type="sphere", position=np.array([0.45, 0.0, 0.6]), radius=0.05)
@@ -357,6 +389,39 @@ def test_validation_never_misses_a_point(name: str) -> None:
         assert (first[0] if first else None) == brute  # the same first link
         hits += brute is not None
     assert 0 < hits < 16  # both outcomes were exercised
+
+
+def test_validation_of_a_link_deep_in_a_dense_cloud(panda: Robot) -> None:
+    """A link inside a block of points (many balls wholly inside its mesh, which meet no
+    triangle): the checker agrees with a brute-force coal sphere-vs-mesh check of every point,
+    whatever order it tries them in."""
+    gm = panda.collision_model
+    rng = np.random.default_rng(8)
+    q = np.array(START)
+    data = panda.model.createData()
+    gdata = pin.GeometryData(gm)
+    pin.updateGeometryPlacements(panda.model, data, gm, gdata, q)
+    ball = coal.Sphere(0.004)
+    answers = set()
+    for g in (3, 5):
+        centre = gdata.oMg[g].translation
+        grid = np.stack(np.meshgrid(*[np.arange(-0.06, 0.061, 0.012)] * 3), -1).reshape(-1, 3)
+        for shift in (0.0, 0.2):
+            pts = centre + grid + rng.normal(0.0, 1e-4, grid.shape) + [shift, 0.0, 0.0]
+            obstacle = Obstacle.point_cloud(pts, point_radius=0.004)
+            brute = None
+            for h, obj in enumerate(gm.geometryObjects):
+                link = coal.Transform3s(gdata.oMg[h].rotation, gdata.oMg[h].translation)
+                if any(coal.collide(obj.geometry, link, ball, coal.Transform3s(np.eye(3), p),
+                                    coal.CollisionRequest(), coal.CollisionResult())
+                       for p in pts):
+                    brute = panda.link_names[h]
+                    break
+            checker = CollisionChecker(panda, [obstacle], self_collision=False)
+            first = checker.first_collision(q)
+            assert (first[0] if first else None) == brute, (g, shift)
+            answers.add(brute is None)
+    assert answers == {True, False}
 
 
 def test_planned_cloud_scene_validates_against_the_primitives(panda: Robot) -> None:

@@ -182,14 +182,21 @@ class CollisionChecker:
         first = 0
         while first < n:
             found = [(cloud, *cloud.cloud.first_touching_link(self._table, rots, trans, first,
-                                                              tracker))
+                                                              tracker, surface_first=True))
                      for cloud, tracker in zip(self._clouds, self._trackers, strict=True)]
             g = min((f[1] for f in found if f[1] >= 0), default=-1)
             if g < 0:
                 return None
-            for cloud, link, points, dist in found:
-                if link == g and self._mesh_touches(g, cloud, points, dist, rots[g], trans[g]):
+            for c, (cloud, link, points, dist, complete) in enumerate(found):
+                if link != g:
+                    continue
+                if self._mesh_touches(g, cloud, points, dist, rots[g], trans[g]):
                     return g, cloud.name
+                if not complete:  # one point on the surface said no: all of link g's
+                    _, points, dist, _ = cloud.cloud.first_touching_link(
+                        self._table, rots, trans, g, self._trackers[c])
+                    if self._mesh_touches(g, cloud, points, dist, rots[g], trans[g]):
+                        return g, cloud.name
             first = g + 1
         return None
 

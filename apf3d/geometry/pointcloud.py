@@ -206,21 +206,27 @@ class PointCloud:
 
     def first_touching_link(self, links: LinkTable, rots: np.ndarray, trans: np.ndarray,
                             first: int = 0,
-                            tracker: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                            ) -> tuple[int, np.ndarray, np.ndarray]:
-        """(g, points (M, 3), their distances ``|p - shape| - point_radius`` <= 0): the first
-        link ``g >= first`` of ``links`` placed at (rots[g], trans[g]) that some point's ball
-        touches (exact, like :meth:`within` per link, in one compiled call), and every such
-        point; (-1, empty, empty) when none. ``tracker`` (:meth:`tracker`, updated in place)
-        carries each link's capsule clearance from one call to the next, so that a link which
-        moved less than its clearance skips the tree (exact: a bound, not a cache)."""
+                            tracker: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                            surface_first: bool = False
+                            ) -> tuple[int, np.ndarray, np.ndarray, bool]:
+        """(g, points (M, 3), their distances ``|p - shape| - point_radius`` <= 0, complete):
+        the first link ``g >= first`` of ``links`` placed at (rots[g], trans[g]) that some
+        point's ball touches (exact, like :meth:`within` per link, in one compiled call), and
+        every such point (``complete`` True); (-1, empty, empty, True) when none. With
+        ``surface_first``, the search of link g stops at its first touching point whose ball
+        crosses the shape's surface (``|distance + point_radius| <= point_radius``), returned
+        alone (``complete`` False): enough when any point on the surface decides, and the
+        caller asks again without it otherwise. ``tracker`` (:meth:`tracker`, updated in
+        place) carries each link's capsule clearance from one call to the next, so that a link
+        which moved less than its clearance skips the tree (exact: a bound, not a cache)."""
         if tracker is None:
             tracker = self.tracker(len(links.kind))
-        g, idx, dist = _link_candidates(
+        g, idx, dist, complete = _link_candidates(
             self.points, self.order, self._boxes, self._offsets, self.leaf_size,
             self.point_radius, np.ascontiguousarray(rots, dtype=np.float64),
-            np.ascontiguousarray(trans, dtype=np.float64), *links, int(first), *tracker)
-        return int(g), self.points[idx], dist
+            np.ascontiguousarray(trans, dtype=np.float64), *links, int(first), *tracker,
+            bool(surface_first))
+        return int(g), self.points[idx], dist, bool(complete)
 
     @staticmethod
     def tracker(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -803,11 +809,14 @@ def _separating_facet(q, normals, offs, limit, start):  # pragma: no cover - com
 @njit(cache=True)
 def _link_candidates(points, order, boxes, offsets, leaf, point_radius, rots, trans, kind,
                      params, cap_a, cap_b, cap_r, vstart, verts, fstart, tris, normals, offs,
-                     first, budget, last_a, last_b):  # pragma: no cover - compiled
-    """(g, tree indices, distances ``|p - shape| - point_radius`` <= 0): the first link g >=
-    ``first`` with a point whose ball touches its shape at (rots[g], trans[g]), and all such
-    points; (-1, empty, empty) if none. Candidates: the points within the link's bounding
-    capsule grown by the point radius (with slack), then the exact closed-form distance.
+                     first, budget, last_a, last_b, surface_first
+                     ):  # pragma: no cover - compiled
+    """(g, tree indices, distances ``|p - shape| - point_radius`` <= 0, complete): the first
+    link g >= ``first`` with a point whose ball touches its shape at (rots[g], trans[g]), and
+    all such points (complete), or with ``surface_first`` the first of them whose ball crosses
+    the shape's surface alone (not complete); (-1, empty, empty, True) if none. Candidates:
+    the points within the link's bounding capsule grown by the point radius (with slack), then
+    the exact closed-form distance.
     ``budget[g]`` is a lower bound of the capsule's clearance at its last ends (last_a[g],
     last_b[g]), updated in place: see :func:`_clear`."""
     limit = point_radius * (1 + _SLACK) + 1e-12
@@ -849,8 +858,11 @@ def _link_candidates(points, order, boxes, offsets, leaf, point_radius, rots, tr
             else:
                 d = _local_distance(q, kind[g], params[g], vs, fs, ns, os, limit) - point_radius
             if d <= 0.0:
+                if surface_first and abs(d + point_radius) <= point_radius:
+                    keep[0], dist[0] = near[j], d
+                    return g, keep[:1], dist[:1], False
                 keep[m], dist[m] = near[j], d
                 m += 1
         if m:
-            return g, keep[:m], dist[:m]
-    return -1, np.empty(0, np.int64), np.empty(0)
+            return g, keep[:m], dist[:m], True
+    return -1, np.empty(0, np.int64), np.empty(0), True
