@@ -1,10 +1,11 @@
 """The planner's robot-to-cloud nearest points: one compiled call per cloud finds, for every robot
 shape near a point cloud, the cloud point nearest to the shape and the exact distance.
 
-Each robot shape is pruned by its bounding capsule and a 32-plane polytope (``local_dops``) around
-it against the nodes of the cloud's tree (:class:`apf3d.geometry.pointcloud.PointCloud`), and
-the candidate points are refined by the compiled GJK (a ball of the point radius against the
-shape). :mod:`apf3d.collision.distance` splices these contacts with the solid pairs'.
+Each robot shape is searched best first: the nodes of the cloud's tree
+(:class:`apf3d.geometry.pointcloud.PointCloud`) and its points wait in one heap keyed by lower
+bounds from the shape's bounding capsule and a 32-plane polytope (``local_dops``) around it, and
+a point is refined by the compiled GJK (a ball of the point radius against the shape) only when
+it is popped. :mod:`apf3d.collision.distance` splices these contacts with the solid pairs'.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from apf3d.geometry import gjk
 from apf3d.geometry.pointcloud import PointCloud, box_segment_bound2, segment_point_distance2
 from apf3d.geometry.shapes import make_shape
 
-#: tree levels below which the search tests points rather than nodes (2: buckets of 4 leaves)
+#: tree levels at and below which the search tests points rather than nodes (2: buckets of
+#: 4 leaves, 32 points: a point's capsule test is cheaper than two nodes' bounds)
 BUCKET = 2
 #: added to a node's level once its heap key includes its polytope bound
 REFINED = 64

@@ -29,13 +29,14 @@ Point clouds (``pointcloud`` obstacles, :class:`~apf3d.geometry.pointcloud.Point
 to coal or the pair GJK. Their broad-phase bound is the cloud's box grown by the point radius;
 each robot shape that passes gets, in one compiled call
 (:func:`~apf3d.collision.cloud_pairs.cloud_pairs`), the cloud point
-whose ball is nearest to its convex shape, when within the influence distance: a
-branch-and-bound on the cloud's tree whose lower bounds are the larger of the distance to the
-shape's bounding capsule and to a 32-plane polytope around the shape (the cube's 26 directions
-and the shape's 3 principal axes, :attr:`DistanceGeometry.robot_dops`), nearer nodes first; a
-point whose bounds beat the best so far is refined by GJK (the ball's centre against the hull,
-stopped as soon as a lower bound exceeds the best; no warm start, so the result does not depend
-on earlier queries). Tolerance, the planner's clearance against the exact ball-to-link distance:
+whose ball is nearest to its convex shape, when within the influence distance: a best-first
+branch-and-bound on the cloud's tree (one heap of nodes and points) whose lower bounds are the
+larger of the distance to the shape's bounding capsule and to a 32-plane polytope around the
+shape (the cube's 26 directions and the shape's 3 principal axes,
+:attr:`DistanceGeometry.robot_dops`); a point is refined by GJK only when it is popped, i.e.
+when its bounds are below every other bound left (the ball's centre against the hull, stopped
+as soon as a lower bound exceeds the best; no warm start, so the result does not depend on
+earlier queries). Tolerance, the planner's clearance against the exact ball-to-link distance:
 
 * separated pairs (the point's centre farther than ``gjk.CONTACT`` = 10 um from the shape): the
   exact distance from the ball to the link's convex shape, to GJK's tolerance (measured: at most
