@@ -160,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="show the progress bar even when stderr is not a terminal")
     st.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
                     help="override a planner option (repeatable), e.g. --set max_iterations=300")
+    st.add_argument("--kind", default="random", choices=["random", "clutter"],
+                    help="random: obstacles anywhere around the arm; clutter: a tabletop, 3-8 "
+                         "objects between the start and the goal, the straight segment blocked")
+    st.add_argument("--reference", type=float, default=0.0, metavar="SECONDS",
+                    help="also plan every problem with OMPL RRTConnect within SECONDS (the "
+                         "reachable reference; apf3d[ompl])")
 
     ar = sub.add_parser("arms", help="the example arms: DoF, frames, geometry, load times")
     ar.add_argument("names", nargs="*", help="arms (default: every example robot)")
@@ -242,7 +248,7 @@ _OPTIONAL = {"toppra": ("toppra", "trajectory"), "matplotlib": ("matplotlib", "p
              "distributed": ("dask[distributed]", "dask"), "ray": ("ray", "ray")}
 #: The modules holding the planner's numba kernels (compiled on first use, cached on disk).
 _KERNEL_MODULES = ("apf3d.geometry.kinematics", "apf3d.geometry.gjk", "apf3d.collision.distance",
-                   "apf3d.planning.fields", "apf3d.planning.potential")
+                   "apf3d.planning.fields", "apf3d.planning.potential", "apf3d.planning.route")
 _PLANNING_COMMANDS = {"plan", "bench", "sweep", "profile", "figure", "stress"}
 #: The figure kinds that draw the z = 0 plane of the planar arm (the others work for any arm).
 _PLANAR_KINDS = ("run", "potentials")
@@ -286,6 +292,8 @@ def _needed_modules(args: argparse.Namespace) -> list[tuple[str, str]]:
                   if p in planners][:1]
         needs += [("vamp", f"--planner {p}") for p in ("vamp", "vamp-exact")
                   if p in planners][:1]
+    elif args.command == "stress" and args.reference > 0:
+        needs.append(("ompl.geometric", "apf3d stress --reference"))
     if args.command in ("bench", "sweep") and args.executor != "process":
         needs.append(("distributed" if args.executor == "dask" else "ray",
                       f"--executor {args.executor}"))
@@ -445,6 +453,8 @@ def _bench(args: argparse.Namespace) -> int:
                                            journal, workers)
             summary = bench.summarize(problems, args.split)
             print(bench.format_table(summary, planner))
+            if planner == "apf":
+                print(bench.format_strategies(problems))
             out["runs"][planner] = {"problems": problems, "summary": summary}
     _say_run(args, time.perf_counter() - t0, workers)
     if len(planners) > 1:
@@ -648,7 +658,8 @@ def _stress(args: argparse.Namespace) -> int:
 
     report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,
                                options=_parse_sets(args.set),
-                               progress=progress_bar(force=args.progress, unit="scene"))
+                               progress=progress_bar(force=args.progress, unit="scene"),
+                               kind=args.kind, reference=args.reference)
     print(stress.format_table(report))
     if args.out:
         write_json_atomic(args.out, report)

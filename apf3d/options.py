@@ -15,7 +15,7 @@ from apf3d.exceptions import InvalidParameter
 #: Control-point modes of :class:`PlannerOptions` (see :mod:`apf3d.planning.apf`).
 CONTROL_POINT_MODES = ("nearest", "paper")
 #: Local-minimum escape strategies, in their default order (see :mod:`apf3d.planning.escape`).
-ESCAPE_STRATEGIES = ("virtual_target", "virtual_obstacle", "random_walk")
+ESCAPE_STRATEGIES = ("route", "virtual_target", "virtual_obstacle", "random_walk")
 #: Largest magnitude of a numeric option (``seed`` excepted): larger values are mistakes, and
 #: overflow deques, clocks and counts (``progress_window = 2**63``).
 MAX_OPTION = 10**9
@@ -69,6 +69,10 @@ class PlannerOptions:
         escapes: local-minimum escape strategies, tried in this order, cyclically (see
             :mod:`apf3d.planning.escape`); empty for the paper's plain APF.
         max_escapes: most escapes of one run.
+        route_start: when ``route`` is among the escapes and the straight line of the hand
+            from its start to its goal position passes within the route's clearance of an
+            obstacle, follow the hand's workspace route first (before any descent; see
+            :class:`apf3d.planning.escape.Route`).
         progress_window: iterations without 2 % progress in goal distance that count as a
             local minimum (also the oscillation window).
         validate: validate the path on the exact geometry (``success`` requires it).
@@ -103,6 +107,7 @@ class PlannerOptions:
     bidirectional: bool = True
     escapes: tuple[str, ...] = ESCAPE_STRATEGIES
     max_escapes: int = 12
+    route_start: bool = False
     progress_window: int = 60
     validate: bool = True
     seed: int = 0

@@ -36,7 +36,13 @@ import numpy as np
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.paths import segment_point, segment_steps
 from apf3d.options import PlannerOptions
-from apf3d.planning.escape import EscapeContext, MinimumDetector, make_strategies
+from apf3d.planning.escape import (
+    EscapeContext,
+    MinimumDetector,
+    Route,
+    Strategy,
+    make_strategies,
+)
 from apf3d.planning.potential import (  # noqa: F401
     MIN_STEP_SCALE,
     FieldState,
@@ -204,6 +210,7 @@ class _Descent:
         self.seg_start = 0
         self.last_try = np.inf
         self.scale = 1.0
+        self.started = False
 
     # ------------------------------------------------------------------ main loop
     def tick(self) -> PlanStatus | None:
@@ -215,6 +222,12 @@ class _Descent:
             return PlanStatus.REACHED
         if self._try_connect():
             return PlanStatus.REACHED
+        if not self.started:
+            self.started = True
+            route = self._start_route()
+            if route is not None:
+                self._escape("start", route)
+                return None
         self.iterations += 1
         stuck, self.scale = self._advance(self.scale)
         if stuck is not None:
@@ -301,13 +314,25 @@ class _Descent:
                         self.opts.dt)
 
     # ------------------------------------------------------------------ escapes
-    def _escape(self, kind: str) -> bool:
-        """Run the next escape strategy; False when none is left (the run is STUCK)."""
+    def _start_route(self) -> Strategy | None:
+        """The route strategy when ``route_start`` asks for it and the hand's straight line
+        to its goal is blocked (:meth:`Route.blocked`), else None."""
+        if not self.opts.route_start or self.field.dynamic:
+            return None
+        for strategy in self.strategies:
+            if isinstance(strategy, Route) and strategy.blocked(self.field, self.q):
+                return strategy
+        return None
+
+    def _escape(self, kind: str, strategy: Strategy | None = None) -> bool:
+        """Run the next escape strategy (or ``strategy``); False when none is left (the run
+        is STUCK)."""
         opts = self.opts
         if not self.strategies or len(self.events) >= opts.max_escapes:
             return False
-        self._backtrack_if_worse()
-        strategy = self.strategies[len(self.events) % len(self.strategies)]
+        if strategy is None:
+            self._backtrack_if_worse()
+            strategy = self.strategies[len(self.events) % len(self.strategies)]
         self.close("apf")
         first = len(self.trace.path) - 1
         ctx = EscapeContext(self.field, self.q.copy(), self.rng, self._sub_descent,

@@ -21,6 +21,9 @@ Escapes, each a strategy object tried in a configurable order within an iteratio
 * :class:`RandomWalk`: Barraquand-Latombe random walk with backtracking, seeded: collision-free
   random steps, then descent again; a new minimum worse than the best one backtracks (the path
   is cut back to the best minimum).
+* :class:`Route`: a workspace route of the hand (:mod:`apf3d.planning.route`: a voxel grid of
+  the obstacles' clearance, a wavefront from the goal's hand position) followed by virtual
+  targets a look-ahead distance along it (pure pursuit), each released as the hand passes it.
 
 A strategy returns the rows it appends (each straight segment between them collision-free on the
 planner's geometry), and may change the field (virtual obstacles) for the rest of the run.
@@ -37,6 +40,14 @@ import numpy as np
 
 from apf3d.exceptions import InvalidParameter
 from apf3d.options import ESCAPE_STRATEGIES
+from apf3d.planning.route import (
+    BLOCK,
+    END_FREE,
+    ClearanceGrid,
+    arc_lengths,
+    clearance_at,
+    point_at,
+)
 from apf3d.planning.segments import SegmentChecker
 
 
@@ -51,6 +62,12 @@ class Field(Protocol):
     #: the escapes' terms (:class:`~apf3d.planning.potential.EscapeTerms`): ``target``,
     #: ``gain``, ``obstacles``
     escape: Any
+    #: the distance query (:class:`~apf3d.collision.distance.DistanceQuery`): its
+    #: ``obstacles``
+    distance: Any
+
+    @property
+    def dynamic(self) -> bool: ...
 
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray]: ...
 
@@ -208,6 +225,112 @@ class RandomWalk(Strategy):
         return rows + ctx.descend(q, self.iterations)
 
 
+class Route(Strategy):
+    """Pure pursuit of a workspace route of the hand to the goal's hand position.
+
+    The route (:meth:`~apf3d.planning.route.ClearanceGrid.route`) runs down the wavefront of a
+    voxel grid of the scene (built on first use, rebuilt when the hand leaves it); the virtual
+    target is put ``lookahead`` m along it beyond the route point nearest to the hand, the
+    descent runs ``chunk`` iterations towards it (or until the hand reaches it), and the target
+    moves on. It stops ``arrive`` m before the route's end (the goal's attraction takes over
+    there) or when the hand no longer advances along the route. When the hand stalls short of
+    the target (the repulsion holds it), the target's gain doubles, up to ``max_boost`` times
+    the paper's selection rule.
+    """
+
+    name = "route"
+
+    def __init__(self, lookahead: float = 0.12, chunk: int = 25, max_chunks: int = 60,
+                 arrive: float = 0.08, patience: int = 3, max_boost: float = 16.0) -> None:
+        self.lookahead = lookahead
+        self.max_boost = max_boost
+        self.chunk = chunk
+        self.max_chunks = max_chunks
+        self.arrive = arrive
+        self.patience = patience
+        self._grid: ClearanceGrid | None = None
+        self._cost: np.ndarray | None = None
+
+    def _goal_point(self, field: Field) -> np.ndarray:
+        goal = field.goal
+        if goal.q is not None:
+            return field.end_effector(goal.q)[0]
+        return np.asarray(goal.position, dtype=float)
+
+    def blocked(self, field: Field, q: np.ndarray, spacing: float = 0.02) -> bool:
+        """Whether the straight line of the hand from ``q``'s position to the goal's passes
+        closer than the route's clearance (:data:`~apf3d.planning.route.BLOCK`) to an obstacle
+        (points every ``spacing`` m; none within :data:`~apf3d.planning.route.END_FREE` of its
+        ends count)."""
+        a, b = field.end_effector(q)[0], self._goal_point(field)
+        length = float(np.linalg.norm(b - a))
+        if length <= 2 * END_FREE:
+            return False
+        s = np.linspace(END_FREE, length - END_FREE, max(2, int(length / spacing)))
+        pts = a + (s / length)[:, None] * (b - a)
+        return bool(clearance_at(field.distance.obstacles, pts).min() < BLOCK)
+
+    def plan_route(self, field: Field, hand: np.ndarray) -> np.ndarray | None:
+        """The hand's route (m, (K, 3)) from ``hand`` to the goal's hand position: ``hand``
+        first, the goal's hand position last; None when the grid has none."""
+        goal = self._goal_point(field)
+        if self._grid is None or not self._grid.contains(hand):
+            ends = np.array([hand, goal]) if self._grid is None else np.array(
+                [hand, goal, self._grid.origin,
+                 self._grid.centre(np.array(self._grid.shape) - 1)])
+            self._grid = ClearanceGrid.around(field.distance.obstacles, ends)
+            self._cost = self._grid.cost_to_go(goal)
+        assert self._cost is not None
+        chain = self._grid.route(self._cost, hand)
+        if chain is None:
+            return None
+        return np.vstack([hand, chain[1:-1], goal]) if len(chain) > 1 else np.array([hand, goal])
+
+    def run(self, ctx: EscapeContext) -> list[np.ndarray]:
+        field = ctx.field
+        if field.dynamic:
+            return []
+        hand, _ = field.end_effector(ctx.q)
+        points = self.plan_route(field, hand)
+        if points is None:
+            return []
+        lengths = arc_lengths(points)
+        state, _ = field.evaluate(ctx.q)
+        base_gain = max(field.options.attractive_gain,
+                        3.0 * float(np.linalg.norm(state.moment)) / self.lookahead)
+        rows: list[np.ndarray] = []
+        q, at, best, idle, boost = ctx.q, 0, -1, 0, 1.0
+        try:
+            for _ in range(self.max_chunks):
+                hand, _ = field.end_effector(q)
+                # the nearest route point, never behind the last one
+                at += int(np.argmin(np.linalg.norm(points[at:] - hand, axis=1)))
+                if lengths[-1] - lengths[at] <= self.arrive:
+                    break
+                if at > best:
+                    best, idle = at, 0
+                else:
+                    idle += 1
+                    if idle >= self.patience:
+                        break
+                target = point_at(points, lengths, lengths[at] + self.lookahead)
+                field.escape.target = target
+                field.escape.gain = base_gain * boost
+                sub = ctx.descend(q, self.chunk)
+                if sub:
+                    rows += sub
+                    q = sub[-1]
+                # held back short of the target: pull harder (the repulsion holds the hand)
+                stalled = len(sub) < self.chunk and \
+                    np.linalg.norm(field.end_effector(q)[0] - target) > 0.5 * self.lookahead
+                boost = min(self.max_boost, 2.0 * boost) if stalled else boost
+        finally:
+            field.escape.target = None
+        if rows and np.max(np.abs(rows[-1] - ctx.q)) > 0.1:
+            return rows
+        return []
+
+
 def _free_kick(ctx: EscapeContext, sigma: float, q: np.ndarray | None = None,
                tries: int = 8) -> np.ndarray | None:
     """A random collision-free straight move of scale ``sigma`` (rad) from ``q``."""
@@ -224,7 +347,7 @@ def make_strategies(names: Sequence[str]) -> list[Strategy]:
     """Strategy objects for names of :data:`ESCAPE_STRATEGIES`."""
     table: dict[str, type[Strategy]] = {"virtual_target": VirtualTarget,
                                         "virtual_obstacle": VirtualObstacle,
-                                        "random_walk": RandomWalk}
+                                        "random_walk": RandomWalk, "route": Route}
     out = []
     for name in names:
         if name not in table:

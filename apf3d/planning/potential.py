@@ -15,6 +15,7 @@ from apf3d.collision.distance import Contacts, DistanceModel, DistanceQuery, wor
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.options import PlannerOptions
 from apf3d.planning import fields
+from apf3d.planning.route import ClearanceGrid
 from apf3d.planning.segments import SegmentChecker
 from apf3d.problems.scene import Goal
 from apf3d.robots.robot import ControlPoint, Robot
@@ -415,7 +416,8 @@ def _bounded_step(q, moment, gain, max_step, lower, upper):  # pragma: no cover 
 
 @functools.cache
 def warm_up() -> None:
-    """Load the step's compiled kernels (numba; compiled once and cached on disk) now.
+    """Load the step's and the route escape's compiled kernels (numba; compiled once and
+    cached on disk) now.
 
     :func:`plan` (and so the hybrid planner) calls it before starting its clock: the first plan
     in a process would otherwise count about half a second of loading as planning time.
@@ -429,3 +431,5 @@ def warm_up() -> None:
     field.step(q, state)
     SegmentChecker(field.distance, field.options.dt).is_free(q, q + 0.05, 0.01, margin=0.5)
     fields.repulsive(np.array([0.05]), 1.0, 0.1)
+    grid = ClearanceGrid.around([ball], np.zeros((1, 3)), pad=0.1)
+    grid.route(grid.cost_to_go(np.zeros(3)), np.full(3, 0.05))

@@ -155,6 +155,7 @@ def run_task(task: Task) -> dict[str, Any]:
         "planning_time_s": result.planning_time_s, "iterations": result.iterations,
         "path_length_rad": result.path_length, "min_clearance_m": result.min_clearance,
         "escapes": len(result.events),
+        "escaped_by": sorted({e.strategy for e in result.events if e.succeeded}),
         "strategies": sorted({name for name, _, _ in result.segments}),
         "path": result.path.tolist(),
         **extra,
@@ -339,6 +340,29 @@ def format_table(summary: dict[str, dict[str, Any]], planner: str) -> str:
     return "\n".join(lines)
 
 
+def format_strategies(problems: Iterable[dict[str, Any]]) -> str:
+    """Per escape strategy (``reverse:`` ones: the reverse descent's), per set: in how many
+    solved problems one of its escapes left a minimum (``escaped_by`` of the rows), and how many
+    were solved without any escape."""
+    counts: dict[str, dict[str, int]] = {}
+    sets: list[str] = []
+    for p in problems:
+        if p["set"] not in sets:
+            sets.append(p["set"])
+        if not p["success"]:
+            continue
+        for name in p.get("escaped_by") or ["(none)"]:
+            row = counts.setdefault(name, {})
+            for key in (p["set"], "all"):
+                row[key] = row.get(key, 0) + 1
+    cols = [*sets, "all"]
+    lines = [f"{'solved with escape':<26}" + "".join(f"{c[:16]:>17}" for c in cols)]
+    lines.append("-" * len(lines[0]))
+    for name in sorted(counts):
+        lines.append(f"{name:<26}" + "".join(f"{counts[name].get(c, 0):>17}" for c in cols))
+    return "\n".join(lines)
+
+
 def format_comparison(runs: dict[str, dict[str, Any]]) -> str:
     """Planners side by side on the same problems (the ``all`` rows): solved share, median and
     p95 planning times and their ratios to the reference planner (``vamp`` when it ran, else the
@@ -417,5 +441,5 @@ def make_executor(workers: int) -> cf.Executor | None:
     return cf.ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
 
 
-__all__ = ["Task", "format_table", "list_tasks", "load_any", "make_executor", "progress_bar",
-           "run_benchmark", "run_task", "summarize"]
+__all__ = ["Task", "format_strategies", "format_table", "list_tasks", "load_any",
+           "make_executor", "progress_bar", "run_benchmark", "run_task", "summarize"]

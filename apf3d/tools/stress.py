@@ -4,7 +4,10 @@
 fifth of them thin: small balls, plates and wires, which a coarse collision check can miss),
 a random collision-free start inside the joint limits, and a random collision-free joint goal
 (sometimes an end-effector position goal, the end effector of a random collision-free
-configuration, so that it is reachable). Problem ``k`` of seed ``S`` comes from
+configuration, so that it is reachable). The ``clutter`` kind (:func:`clutter_scene`) is a
+tabletop: the hand above a table at the start and at the goal, 3-8 objects between them, the
+straight joint-space segment blocked; OMPL RRTConnect's share of them (``reference``) says how
+many are reachable. Problem ``k`` of seed ``S`` comes from
 ``np.random.default_rng([S, k])``: it does not depend on how many problems are drawn, so a
 failure is reproduced from ``(S, k)`` alone (``apf3d stress --seed S --scenes k+1``), and every
 case carries its scene as a dict of TOML keys (:func:`apf3d.problems.loading.scene_from_dict` reads
@@ -226,10 +229,125 @@ def random_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
     raise InvalidParameter(f"no collision-free start and goal for problem {index} of seed {seed}")
 
 
-def generate(robot_name: str, n: int, seed: int) -> list[StressCase]:
-    """``n`` random problems (indices 0..n-1) of ``seed`` for ``robot_name``."""
+#: Scene kinds of :func:`generate`: ``random`` (:func:`random_scene`) and ``clutter``
+#: (:func:`clutter_scene`).
+KINDS = ("random", "clutter")
+#: Clutter scenes: how many objects stand between the start and the goal, and their sizes (m,
+#: in units of the Panda's reach; scaled by the arm's reach / 0.85).
+CLUTTER_OBJECTS = (3, 8)
+CLUTTER_SIZE = (0.03, 0.07)
+#: Clutter scenes: the table top (m, Panda units): x range, y half width, top height below the
+#: base, and the region of the hand above it (x range, |y| range, height range above the top).
+TABLE_X, TABLE_Y, TABLE_TOP = (0.3, 1.0), 0.7, -0.02
+HAND_X, HAND_Y, HAND_Z = (0.35, 0.7), (0.15, 0.5), (0.05, 0.45)
+
+
+def _hand_configuration(rng: np.random.Generator, robot: Any, checker: Any, side: float,
+                        scale: float) -> np.ndarray | None:
+    """A collision-free configuration whose end effector is above the table on the ``side``
+    (+1 or -1) of y (rejection sampling)."""
+    for _ in range(20 * _CONFIG_ATTEMPTS):
+        q = rng.uniform(robot.lower, robot.upper)
+        x, y, z = robot.end_effector_position(q) / scale
+        if not (HAND_X[0] <= x <= HAND_X[1] and HAND_Y[0] <= side * y <= HAND_Y[1]
+                and HAND_Z[0] <= z - TABLE_TOP <= HAND_Z[1]):
+            continue
+        if checker.first_collision(q) is None:
+            return q
+    return None
+
+
+def _clutter(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, scale: float
+             ) -> list[dict[str, Any]]:
+    """The table and 3-8 boxes, spheres and cylinders around the hand's straight line
+    from ``a`` to ``b`` (m); the first one on it."""
+    x0, x1 = TABLE_X
+    table = {"name": "table", "type": "box",
+             "position": [0.5 * (x0 + x1) * scale, 0.0, (TABLE_TOP - 0.02) * scale],
+             "half_extents": [0.5 * (x1 - x0) * scale, TABLE_Y * scale, 0.02 * scale]}
+    out: list[dict[str, Any]] = [table]
+    n = int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
+    for i in range(n):
+        kind = str(rng.choice(["sphere", "box", "cylinder"]))
+        t = float(rng.uniform(0.3, 0.7))
+        spread = 0.0 if i == 0 else 0.12 * scale
+        pos = a + t * (b - a) + rng.normal(0.0, spread, 3)
+        pos[2] = max(pos[2], (TABLE_TOP + 0.02) * scale)
+        size = float(rng.uniform(*CLUTTER_SIZE)) * scale
+        item: dict[str, Any] = {"name": f"{kind}{i}", "type": kind,
+                                "position": [float(v) for v in pos]}
+        if kind == "sphere":
+            item["radius"] = size
+        elif kind == "box":
+            item["half_extents"] = [float(v) for v in rng.uniform(0.6, 1.4, 3) * size]
+        else:
+            item["radius"] = 0.7 * size
+            item["length"] = float(rng.uniform(2.0, 5.0) * size)
+        if kind != "sphere":
+            yaw = float(rng.uniform(0.0, np.pi))
+            item["quaternion_xyzw"] = [0.0, 0.0, float(np.sin(0.5 * yaw)),
+                                       float(np.cos(0.5 * yaw))]
+        out.append(item)
+    return out
+
+
+def clutter_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
+    """Problem ``index`` of ``seed`` of the ``clutter`` kind: a table in front of the arm, the
+    hand above it on one side at the start and on the other at the joint goal (both
+    collision-free, by rejection sampling), 3-8 objects (boxes, spheres, cylinders) around the
+    hand's straight line between them, the first one on it, and the straight joint-space
+    segment from the start to the goal in collision. Lengths are the Panda's, scaled by the
+    arm's reach (:func:`workspace`) over 0.85 m.
+
+    Raises:
+        InvalidParameter: unknown robot, or no such problem was found.
+    """
+    from apf3d.collision.validate import CollisionChecker, validate_path
+    from apf3d.problems.loading import scene_from_dict
+
+    robot = _robot(robot_name)
+    ws = workspace(robot)
+    scale = ws.r_max / 0.85
+    rng = np.random.default_rng([seed, index, 1])
+    home = _home(robot_name)
+    empty = scene_from_dict({"name": "draft", "robot": robot_name, "start": home,
+                             "goal": {"q": home}, "obstacles": _clutter(rng, np.zeros(3),
+                                                                        np.zeros(3), scale)[:1]},
+                            check_collisions=False)
+    table_only = CollisionChecker(robot, empty.obstacles)
+    for _ in range(_SCENE_ATTEMPTS):
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        start = _hand_configuration(rng, robot, table_only, side, scale)
+        goal = _hand_configuration(rng, robot, table_only, -side, scale) \
+            if start is not None else None
+        if start is None or goal is None:
+            continue
+        a, b = robot.end_effector_position(start), robot.end_effector_position(goal)
+        for _ in range(10):
+            obstacles = _clutter(rng, a, b, scale)
+            draft = scene_from_dict({"name": "draft", "robot": robot_name, "start": home,
+                                     "goal": {"q": home}, "obstacles": obstacles},
+                                    check_collisions=False)
+            checker = CollisionChecker(robot, draft.obstacles)
+            if checker.first_collision(start) is not None or \
+                    checker.first_collision(goal) is not None:
+                continue
+            if validate_path(robot, draft.obstacles, np.array([start, goal])).valid:
+                continue  # the straight segment is free: not a cluttered problem
+            return {"name": f"clutter_{robot_name}_{seed}_{index}", "robot": robot_name,
+                    "start": [float(x) for x in start], "goal": {"q": [float(x) for x in goal]},
+                    "obstacles": obstacles}
+    raise InvalidParameter(f"no cluttered problem {index} of seed {seed}")
+
+
+def generate(robot_name: str, n: int, seed: int, kind: str = "random") -> list[StressCase]:
+    """``n`` problems (indices 0..n-1) of ``seed`` for ``robot_name``, of ``kind``
+    (:data:`KINDS`)."""
     _check_counts(n, seed)
-    return [StressCase(k, seed, random_scene(robot_name, seed, k)) for k in range(n)]
+    if kind not in KINDS:
+        raise InvalidParameter(f"unknown scene kind {kind!r}; valid: {', '.join(KINDS)}")
+    make = random_scene if kind == "random" else clutter_scene
+    return [StressCase(k, seed, make(robot_name, seed, k)) for k in range(n)]
 
 
 def _check_counts(n: int, seed: int, workers: int = 1) -> None:
@@ -317,9 +435,11 @@ def path_digest(path: np.ndarray) -> str:
     return hashlib.sha256(repr(arr.shape).encode() + arr.tobytes()).hexdigest()
 
 
-def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = None
-             ) -> dict[str, Any]:
-    """Plan one scene (TOML keys) and re-check a success; plain data in and out.
+def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = None,
+             reference: float = 0.0) -> dict[str, Any]:
+    """Plan one scene (TOML keys) and re-check a success; plain data in and out. With
+    ``reference`` > 0 (s), OMPL RRTConnect also plans it within that time (seed 0, joint goals
+    only): ``reference_success`` (re-checked as the APF's), else None.
 
     Invalid input (any :class:`~apf3d.exceptions.Apf3dError`) is reported as ``INVALID``; any
     other exception is a library bug, reported as ``CRASH`` with its type and message.
@@ -347,10 +467,23 @@ def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = 
            "path_sha256": path_digest(result.path)}
     if reason is not None:
         out["path"] = result.path.tolist()
+    out["reference_success"] = _reference(scene, reference, opts) if reference > 0 else None
     return out
 
 
-def _run_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+def _reference(scene: Any, time_limit: float, opts: Any) -> bool | None:
+    """Whether OMPL RRTConnect solves ``scene`` within ``time_limit`` s (its success re-checked
+    by :func:`recheck`); None for a position goal."""
+    from apf3d.planning.hybrid import SAMPLING_RESOLUTION
+    from apf3d.planning.rrtconnect import plan_rrtconnect
+
+    if scene.goal.q is None:
+        return None
+    result = plan_rrtconnect(scene, time_limit=time_limit, resolution=SAMPLING_RESOLUTION)
+    return bool(result.success) and recheck(scene, result, opts) is None
+
+
+def _run_one(args: tuple[dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
     return run_case(*args)
 
 
@@ -363,6 +496,8 @@ def run_stress(
     options: Mapping[str, Any] | None = None,
     executor: cf.Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
+    kind: str = "random",
+    reference: float = 0.0,
 ) -> dict[str, Any]:
     """Generate ``scenes`` problems, plan them and re-check every success.
 
@@ -374,6 +509,9 @@ def run_stress(
         options: planner option overrides for every problem (e.g. ``{"max_iterations": 300}``).
         executor: any ``concurrent.futures.Executor`` to run the cases on.
         progress: called with (done, total) after each case.
+        kind: the scenes' kind (:data:`KINDS`).
+        reference: with > 0 (s), OMPL RRTConnect plans every problem too, within that time
+            (the ``reference_success`` of each case; :func:`run_case`).
 
     Returns:
         The STRESS.json document: ``format, robot, seed, scenes, options, summary, cases``
@@ -388,8 +526,8 @@ def run_stress(
 
     PlannerOptions.from_mapping(opts)  # bad options fail here, not once per case
     t0 = time.perf_counter()
-    cases = generate(robot, scenes, seed)
-    jobs = [(c.scene, opts) for c in cases]
+    cases = generate(robot, scenes, seed, kind)
+    jobs = [(c.scene, opts, reference) for c in cases]
     own = None
     if executor is None and workers > 1:
         executor = own = cf.ProcessPoolExecutor(max_workers=workers)
@@ -405,7 +543,8 @@ def run_stress(
         if res["false_success"] or res["status"] == "CRASH":
             item["scene"] = case.scene
         out_cases.append(item)
-    return {"format": FORMAT, "robot": robot, "seed": seed, "scenes": scenes, "options": opts,
+    return {"format": FORMAT, "robot": robot, "seed": seed, "scenes": scenes, "kind": kind,
+            "reference_time_limit_s": reference, "options": opts,
             "recheck_resolution_rad": RECHECK_RESOLUTION,
             "wall_time_s": time.perf_counter() - t0,
             "summary": summarize(out_cases), "cases": out_cases}
@@ -424,6 +563,9 @@ def summarize(cases: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "invalid": status.count("INVALID"),
         "crashes": status.count("CRASH"),
         "by_status": {s: status.count(s) for s in sorted(set(status))},
+        "reference_solved": sum(1 for c in cases if c.get("reference_success")),
+        "solved_of_reference": sum(1 for c in cases if c.get("reference_success")
+                                   and c["success"] and not c["false_success"]),
     }
 
 
@@ -436,6 +578,11 @@ def format_table(report: Mapping[str, Any]) -> str:
     row = (f"{report['robot']:<8} {report['seed']:>6} {s['generated']:>9} "
            f"{s['solved']:>6} {100.0 * s['solved'] / n:>4.0f}% {s['false_successes']:>10} "
            f"{s['unsolved']:>8} {s['invalid']:>7} {s['crashes']:>7}")
+    if any(c.get("reference_success") is not None for c in report["cases"]):
+        ref, both = s["reference_solved"], s["solved_of_reference"]
+        head += f" {'RRTConnect':>12} {'APF of those':>14}"
+        row += (f" {ref:>6} {100.0 * ref / n:>4.0f}% "
+                f"{both:>7} {100.0 * both / max(ref, 1):>5.0f}%")
     lines = [head, "-" * len(head), row]
     for c in report["cases"]:
         if c["false_success"]:
@@ -447,6 +594,7 @@ def format_table(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["FORMAT", "RECHECK_RESOLUTION", "ROBOTS", "StressCase", "format_table", "generate",
+__all__ = ["FORMAT", "KINDS", "RECHECK_RESOLUTION", "ROBOTS", "StressCase", "clutter_scene",
+           "format_table", "generate",
            "path_digest", "random_scene", "recheck", "run_case", "run_stress", "summarize",
            "to_toml", "workspace"]
