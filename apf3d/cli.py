@@ -654,13 +654,14 @@ def _stress(args: argparse.Namespace) -> int:
     """Random scenes, planned and re-checked; exit 1 on any false success or crash."""
     from apf3d.result import write_json_atomic
     from apf3d.tools import stress
-    from apf3d.tools.bench import progress_bar
+    from apf3d.tools.bench import format_strategies, progress_bar
 
     report = stress.run_stress(args.robot, args.scenes, args.seed, workers=args.workers,
                                options=_parse_sets(args.set),
                                progress=progress_bar(force=args.progress, unit="scene"),
                                kind=args.kind, reference=args.reference)
     print(stress.format_table(report))
+    print(format_strategies([{**c, "set": args.robot} for c in report["cases"]]))
     if args.out:
         write_json_atomic(args.out, report)
     summary = report["summary"]

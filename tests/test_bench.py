@@ -242,3 +242,16 @@ def test_make_executor() -> None:
         assert isinstance(ex, cf.ProcessPoolExecutor)
     finally:
         ex.shutdown()
+
+
+def test_format_strategies_counts_solved_problems_per_escape() -> None:
+    rows = [
+        {"set": "cage", "success": True, "escaped_by": ["route", "reverse:route"]},
+        {"set": "cage", "success": True, "escaped_by": ["route"]},
+        {"set": "cage", "success": False, "escaped_by": ["virtual_target"]},
+        {"set": "box", "success": True, "escaped_by": []},
+    ]
+    lines = bench.format_strategies(rows).splitlines()
+    table = {line.split()[0]: [int(x) for x in line.split()[1:]] for line in lines[2:]}
+    assert lines[0].split()[-3:] == ["cage", "box", "all"]
+    assert table == {"(none)": [0, 1, 1], "reverse:route": [1, 0, 1], "route": [2, 0, 2]}

@@ -64,7 +64,7 @@ def outputs_text(nb) -> str:
 def test_there_are_notebooks():
     names = {p.name for p in NOTEBOOKS}
     assert {"01_quickstart_panda.ipynb", "02_ur5.ipynb", "03_paper_experiments.ipynb",
-            "04_local_minima.ipynb", "05_benchmark_summary.ipynb"} <= names
+            "04_local_minima.ipynb", "05_benchmark_summary.ipynb", "06_hard_cases.ipynb"} <= names
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])

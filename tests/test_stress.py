@@ -267,3 +267,32 @@ def test_cli_stress_invalid_input(args: list[str], pattern: str,
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("apf3d: error: "), err
     assert re.search(pattern, lines[0]), lines[0]
+
+
+def test_clutter_scenes_are_reproducible_blocked_and_collision_free() -> None:
+    from apf3d.collision.validate import validate_path
+
+    cases = stress.generate("panda", 2, 7, kind="clutter")
+    assert [c.scene for c in cases] == [c.scene for c in stress.generate("panda", 2, 7, "clutter")]
+    for case in cases:
+        scene = scene_from_dict(case.scene)  # start and goal checked collision-free on loading
+        names = [o.name for o in scene.obstacles]
+        assert names[0] == "table"
+        assert stress.CLUTTER_OBJECTS[0] <= len(names) - 1 <= stress.CLUTTER_OBJECTS[1]
+        assert scene.goal.q is not None
+        assert not validate_path(scene.robot, scene, np.array([scene.start, scene.goal.q])).valid
+        for q in (scene.start, scene.goal.q):
+            z = scene.robot.end_effector_position(q)[2]
+            assert z > stress.TABLE_TOP + stress.HAND_Z[0] - 1e-9
+    with pytest.raises(apf3d.InvalidParameter, match="unknown scene kind"):
+        stress.generate("panda", 1, 0, kind="maze")
+
+
+def test_clutter_reference_and_strategies_in_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("ompl")
+    code = main(["stress", "--robot", "panda", "--kind", "clutter", "--scenes", "2",
+                 "--reference", "5"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "RRTConnect" in out and "APF of those" in out
+    assert "solved with escape" in out

@@ -240,14 +240,19 @@ CLUTTER_SIZE = (0.03, 0.07)
 #: base, and the region of the hand above it (x range, |y| range, height range above the top).
 TABLE_X, TABLE_Y, TABLE_TOP = (0.3, 1.0), 0.7, -0.02
 HAND_X, HAND_Y, HAND_Z = (0.35, 0.7), (0.15, 0.5), (0.05, 0.45)
+#: Clutter scenes: the start and the goal are the arm's home configuration plus this much
+#: normal noise per joint (rad), clipped into the limits: arm poses a user would give above a
+#: table, not anywhere in the UR5's +-2 pi joint ranges.
+CLUTTER_SIGMA = 0.8
 
 
 def _hand_configuration(rng: np.random.Generator, robot: Any, checker: Any, side: float,
                         scale: float) -> np.ndarray | None:
-    """A collision-free configuration whose end effector is above the table on the ``side``
-    (+1 or -1) of y (rejection sampling)."""
+    """A collision-free configuration near the home one (:data:`CLUTTER_SIGMA`) whose end
+    effector is above the table on the ``side`` (+1 or -1) of y (rejection sampling)."""
+    home = np.asarray(_home(robot.name), dtype=float)
     for _ in range(20 * _CONFIG_ATTEMPTS):
-        q = rng.uniform(robot.lower, robot.upper)
+        q = np.clip(home + rng.normal(0.0, CLUTTER_SIGMA, robot.nq), robot.lower, robot.upper)
         x, y, z = robot.end_effector_position(q) / scale
         if not (HAND_X[0] <= x <= HAND_X[1] and HAND_Y[0] <= side * y <= HAND_Y[1]
                 and HAND_Z[0] <= z - TABLE_TOP <= HAND_Z[1]):
@@ -293,11 +298,11 @@ def _clutter(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, scale: floa
 
 def clutter_scene(robot_name: str, seed: int, index: int) -> dict[str, Any]:
     """Problem ``index`` of ``seed`` of the ``clutter`` kind: a table in front of the arm, the
-    hand above it on one side at the start and on the other at the joint goal (both
-    collision-free, by rejection sampling), 3-8 objects (boxes, spheres, cylinders) around the
-    hand's straight line between them, the first one on it, and the straight joint-space
-    segment from the start to the goal in collision. Lengths are the Panda's, scaled by the
-    arm's reach (:func:`workspace`) over 0.85 m.
+    hand above it on one side at the start and on the other at the joint goal (both near the
+    home configuration and collision-free, by rejection sampling), 3-8 objects (boxes,
+    spheres, cylinders) around the hand's straight line between them, the first one on it, and
+    the straight joint-space segment from the start to the goal in collision. Lengths are the
+    Panda's, scaled by the arm's reach (:func:`workspace`) over 0.85 m.
 
     Raises:
         InvalidParameter: unknown robot, or no such problem was found.
@@ -464,7 +469,8 @@ def run_case(scene_data: Mapping[str, Any], options: Mapping[str, Any] | None = 
            "false_success": reason is not None, "reason": reason,
            "iterations": int(result.iterations),
            "planning_time_s": float(result.planning_time_s), "rows": len(result.path),
-           "path_sha256": path_digest(result.path)}
+           "path_sha256": path_digest(result.path),
+           "escaped_by": sorted({e.strategy for e in result.events if e.succeeded})}
     if reason is not None:
         out["path"] = result.path.tolist()
     out["reference_success"] = _reference(scene, reference, opts) if reference > 0 else None
