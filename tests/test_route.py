@@ -130,3 +130,19 @@ def test_route_escape_leads_the_hand_over_a_wall() -> None:
     assert routed.validation.valid  # the path, reached or not, never collides
     again = apf3d.plan(scene, {"escapes": ["route"], "max_escapes": 1})
     assert np.array_equal(again.path, routed.path)
+
+
+def test_route_start_follows_the_route_before_any_descent() -> None:
+    """With ``route_start`` and the hand's straight line blocked, the first event is the route
+    from the start (kind ``start``), before any local minimum."""
+    robot = apf3d.Robot.from_example("panda")
+    wall = Obstacle(name="wall", type="box", position=np.array([0.42, 0.0, 0.25]),
+                    half_extents=np.array([0.01, 0.3, 0.25]))
+    scene = Scene(name="wall", robot=robot,
+                  start=np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]),
+                  goal=Goal(position=np.array([0.62, 0.0, 0.3])), obstacles=(wall,))
+    result = apf3d.plan(scene, {"escapes": ["route"], "route_start": True, "max_escapes": 1})
+    first = result.events[0]
+    assert (first.kind, first.strategy, first.succeeded) == ("start", "route", True)
+    assert np.array_equal(first.q, scene.start)
+    assert ("escape:route", 0) in [(name, a) for name, a, _ in result.segments]
