@@ -337,8 +337,11 @@ def test_bench_table_and_json(cli: tuple[Path, dict[str, Run]]) -> None:
     assert "Traceback" not in run.stderr
     lines = run.stdout.splitlines()
     assert lines[0].split()[:3] == ["planner", "set", "solved"]
-    rows = {line.split()[1]: line.split() for line in lines[2:]}
+    end = next(k for k, line in enumerate(lines) if line.startswith("solved with escape"))
+    rows = {line.split()[1]: line.split() for line in lines[2:end]}
     assert list(rows) == ["side_step", "tiny", "all"]
+    strategies = {line.split()[0]: line.split()[1:] for line in lines[end + 2:]}
+    assert strategies == {"(none)": ["1", "1", "2"]}  # both solved without an escape
     assert rows["tiny"][:5] == ["apf", "tiny", "1/1", "100%", "1"]  # the invalid one apart
     assert rows["side_step"][:5] == ["apf", "side_step", "1/1", "100%", "0"]
     assert rows["all"][:5] == ["apf", "all", "2/2", "100%", "1"]

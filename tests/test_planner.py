@@ -77,10 +77,10 @@ def test_escapes_are_recorded_and_bounded(planar3):
                      radius=0.1),)
     scene = Scene(name="trap", robot=planar3, start=np.zeros(3),
                   goal=Goal(position=np.array([3.0, 0.0, 0.0])), obstacles=ball)
-    result = plan(scene, {"max_escapes": 3})
+    result = plan(scene, {"max_escapes": 4})
     assert result.status is PlanStatus.STUCK
-    assert [e.strategy for e in result.events] == ["virtual_target", "virtual_obstacle",
-                                                   "random_walk"]
+    assert [e.strategy for e in result.events] == ["route", "virtual_target",
+                                                   "virtual_obstacle", "random_walk"]
     for event in result.events:
         assert event.kind in ("moment", "no_progress", "oscillation")
         assert event.q.shape == (3,) and event.goal_distance >= 0.5 - 1e-6

@@ -1253,7 +1253,7 @@ def test_locked_joint_errors_name_the_joint() -> None:
     ({"max_iterations": 2**70}, r"max_iterations must be at most 1e\+09"),
     ({"dt": 1e300}, r"dt must be at most 1e\+09"),
     ({"step_gain": 10**400}, r"step_gain must be finite"),
-    ({"escapes": 5}, r"escapes must be a list of names of virtual_target"),
+    ({"escapes": 5}, r"escapes must be a list of names of route, virtual_target"),
     ({"escapes": None}, r"escapes must be a list of names"),
 ], ids=["seed-negative", "seed-huge", "window", "iterations", "dt", "int-beyond-floats",
         "escapes-int", "escapes-null"])

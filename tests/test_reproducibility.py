@@ -72,7 +72,7 @@ def same(a: apf3d.PlanResult, b: apf3d.PlanResult) -> None:
 
 def test_the_problems_cover_escapes_and_moving_obstacles(reference: dict[str, Any]) -> None:
     strategies = {e.strategy for r in reference.values() for e in r.events}
-    assert {"virtual_target", "virtual_obstacle", "random_walk"} <= strategies, strategies
+    assert {"route", "virtual_target", "virtual_obstacle"} <= strategies, strategies
     assert reference["panda_thrown_ball"].success and reference["paper_fig6"].success
     assert any(not r.success for r in reference.values())
 
