@@ -384,6 +384,13 @@ class DistanceQuery:
         self._obs[k, 0:9] = rot.ravel()
         self._obs[k, 9:12] = rot @ self._obs_local[k] + trans
 
+    def placed_obstacles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the obstacles as placed now: their broad-phase rows (O, 17) (see
+        :attr:`DistanceGeometry.obstacle_rows`; world rotation 0:9 and bound centre 9:12 set),
+        world rotations (O, 3, 3) and positions (O, 3) (m), for a caller's compiled query."""
+        n_s = self._n_s
+        return self._obs.copy(), self._pose_rot[n_s:].copy(), self._pose_trans[n_s:].copy()
+
     def replace_cloud(self, k: int, obstacle: Obstacle) -> None:
         """Put the point cloud ``obstacle`` in place of cloud obstacle ``k`` (a new sensor frame:
         its query structure is built once, ~5 ms per 100k points; nothing of the robot is
@@ -729,7 +736,7 @@ def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_li
             ez = max(abs(obs[o, 2] * dx + obs[o, 5] * dy + obs[o, 8] * dz) - obs[o, 14], 0.0)
             bound = np.sqrt(ex * ex + ey * ey + ez * ez) - rob[s, 3] - obs[o, 15]
             if bound <= env_limit:  # refine with the link's capsule
-                capsule = _capsule_bound(ax, ay, az, ux, uy, uz, uu, rob[s, 10], obs[o])
+                capsule = capsule_bound(ax, ay, az, ux, uy, uz, uu, rob[s, 10], obs[o])
                 bound = max(bound, capsule)
             if bound <= env_limit:
                 if keep:
@@ -746,7 +753,7 @@ def _candidates(homogeneous, rob_joint, rob, obs, self_pairs, env_limit, self_li
         dz = centers[a, 2] - centers[c, 2]
         bound = np.sqrt(dx * dx + dy * dy + dz * dz) - rob[a, 3] - rob[c, 3]
         if bound <= self_limit:  # refine with the two capsules
-            capsule = _segment_distance(ends_a[a], ends_b[a], ends_a[c], ends_b[c])
+            capsule = segment_distance(ends_a[a], ends_b[a], ends_a[c], ends_b[c])
             bound = max(bound, capsule - rob[a, 10] - rob[c, 10])
         if bound <= self_limit:
             if keep:
@@ -840,7 +847,7 @@ def _screen_segment(qa, qb, n, samples, parent, kind, axis, index, placement, ro
 
 
 @njit(cache=True)
-def _capsule_bound(ax, ay, az, ux, uy, uz, uu, radius, b):  # pragma: no cover - compiled
+def capsule_bound(ax, ay, az, ux, uy, uz, uu, radius, b):  # pragma: no cover - compiled
     """A lower bound (m) of the distance between the capsule ``a + t u`` (t in [0, 1]) of
     ``radius`` and the obstacle ``b`` (a placed row of
     :attr:`DistanceGeometry.obstacle_rows`): the larger of the
@@ -864,7 +871,7 @@ def _capsule_bound(ax, ay, az, ux, uy, uz, uu, radius, b):  # pragma: no cover -
 
 
 @njit(cache=True)
-def _segment_distance(p1, q1, p2, q2):  # pragma: no cover - compiled
+def segment_distance(p1, q1, p2, q2):  # pragma: no cover - compiled
     """Distance (m) between the segments p1-q1 and p2-q2 (Ericson, Real-Time Collision
     Detection, 5.1.9), minus a rounding margin so that it stays a lower bound."""
     d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]

@@ -1,12 +1,14 @@
 """A sampling-based baseline (OMPL RRTConnect) on the exact geometry.
 
-* :func:`plan_rrtconnect` plans in the robot's joint space with OMPL's RRTConnect. States are
-  checked with :class:`apf3d.collision.validate.CollisionChecker` (exact meshes, environment and
-  self), and
-  motions with a custom OMPL motion validator that checks *exactly* the configurations
-  :func:`apf3d.validate_path` checks on a segment (no joint moves more than
-  ``resolution`` between two checks, the same interpolation formula), so an RRTConnect path
-  passes the independent validation by construction.
+* :func:`plan_rrtconnect` plans in the robot's joint space with OMPL's RRTConnect. States and
+  motions are checked by :class:`apf3d.collision.edges.EdgeChecker`: a state is free when the
+  exact checker (:class:`apf3d.collision.validate.CollisionChecker`: exact meshes, environment
+  and self) says so, a motion when it finds no collision at *exactly* the configurations
+  :func:`apf3d.validate_path` checks on a segment (no joint moves more than ``resolution``
+  between two checks, the same interpolation formula), so an RRTConnect path passes the
+  independent validation by construction. The edge checker gives those answers in one compiled
+  call per motion (conservative advancement on the convex shapes: only configurations where
+  the convex shapes touch go to the exact checker), a custom OMPL motion validator calls it.
   The search itself is lazy: RRTConnect checks its motions at ``search_resolution`` (0.05 rad),
   most of which never reach the solution; the solution's edges are then checked at
   ``resolution``, and an edge that fails there is planned again at ``resolution`` (its own
@@ -33,10 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from apf3d.collision.validate import RESOLUTION, CollisionChecker, validate_path
+from apf3d.collision.edges import EdgeChecker
+from apf3d.collision.validate import RESOLUTION, validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
-from apf3d.planning.shortcut import SUBDIVIDE_STEP, segment_is_free, shortcut, subdivide
+from apf3d.planning.shortcut import SUBDIVIDE_STEP, shortcut, subdivide
 from apf3d.problems.checks import check_endpoints
 from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult, PlanStatus
@@ -70,8 +73,7 @@ def _motion_validator_class() -> type:
     class ExactMotionValidator(ob.MotionValidator):  # type: ignore[name-defined]
         """Checks a motion at the configurations :func:`validate_path` would check."""
 
-        def __init__(self, si: Any, checker: CollisionChecker, nq: int, resolution: float
-                     ) -> None:
+        def __init__(self, si: Any, checker: EdgeChecker, nq: int, resolution: float) -> None:
             super().__init__(si)
             self.checker = checker
             self.nq = nq
@@ -80,7 +82,7 @@ def _motion_validator_class() -> type:
         def checkMotion(self, s1: Any, s2: Any) -> bool:  # noqa: N802 - OMPL's name
             qa = _to_array(s1, self.nq)
             qb = _to_array(s2, self.nq)
-            return segment_is_free(self.checker, qa, qb, self.resolution, end_first=True)
+            return self.checker.is_free(qa, qb, self.resolution, end_first=True)
 
     return ExactMotionValidator
 
@@ -139,7 +141,7 @@ def plan_rrtconnect(
     start = robot.check_configuration(scene.start, "start")
     goal = robot.check_configuration(scene.goal.q, "goal.q")
     check_endpoints(scene)
-    checker = CollisionChecker(robot, scene.obstacles)
+    checker = EdgeChecker(robot, scene.obstacles)
 
     solved, raw, iterations, solve_time = _solve_lazy(robot, checker, start, goal, time_limit,
                                                       seed, resolution, search_resolution,
@@ -193,7 +195,7 @@ def _check_options(time_limit: float, seed: int, resolution: float,
                                f"got {max_iterations!r}")
 
 
-def _solve_lazy(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
+def _solve_lazy(robot: Robot, checker: EdgeChecker, start: np.ndarray, goal: np.ndarray,
                 time_limit: float, seed: int, resolution: float, search_resolution: float,
                 max_iterations: int | None) -> tuple[bool, np.ndarray, int, float]:
     """RRTConnect at ``search_resolution``, then every edge of its solution checked at
@@ -208,7 +210,7 @@ def _solve_lazy(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal
         return False, rows, iterations, time.perf_counter() - t0
     out = [rows[0]]
     for k, (qa, qb) in enumerate(zip(rows[:-1], rows[1:], strict=True)):
-        if not segment_is_free(checker, qa, qb, resolution, end_first=False):
+        if not checker.is_free(qa, qb, resolution, end_first=False):
             left = time_limit - (time.perf_counter() - t0)
             budget = None if max_iterations is None else max_iterations - iterations
             if left <= 0 or (budget is not None and budget <= 0):
@@ -223,7 +225,7 @@ def _solve_lazy(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal
     return True, np.array(out), iterations, time.perf_counter() - t0
 
 
-def _solve(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
+def _solve(robot: Robot, checker: EdgeChecker, start: np.ndarray, goal: np.ndarray,
            time_limit: float, seed: int, resolution: float, max_iterations: int | None
            ) -> tuple[bool, np.ndarray, int, float]:
     """Run RRTConnect: (exact solution?, path rows, iterations, solve time in s)."""
@@ -244,8 +246,7 @@ def _solve(robot: Robot, checker: CollisionChecker, start: np.ndarray, goal: np.
             bounds.setHigh(i, float(hi))
         space.setBounds(bounds)
         setup = og.SimpleSetup(space)
-        setup.setStateValidityChecker(
-            lambda state: checker.first_collision(_to_array(state, nq)) is None)
+        setup.setStateValidityChecker(lambda state: checker.state_free(_to_array(state, nq)))
         si = setup.getSpaceInformation()
         validator = _motion_validator_class()(si, checker, nq, resolution)
         si.setMotionValidator(validator)

@@ -16,13 +16,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from apf3d.collision.edges import EdgeChecker, sampled_is_free
 from apf3d.collision.validate import RESOLUTION, CollisionChecker
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import (
     check_path,
     drop_duplicate_rows,
-    samples_pass,
     segment_point,
     segment_steps,
 )
@@ -34,21 +34,23 @@ from apf3d.robots.robot import Robot
 SUBDIVIDE_STEP = 0.1
 
 
-def segment_is_free(checker: CollisionChecker, qa: np.ndarray, qb: np.ndarray,
+def segment_is_free(checker: CollisionChecker | EdgeChecker, qa: np.ndarray, qb: np.ndarray,
                     resolution: float = RESOLUTION, end_first: bool = True) -> bool:
     """True when the straight joint segment ``qa -> qb`` is collision-free.
 
     The configurations checked are exactly those :func:`apf3d.validate_path` checks
     for a path row ``qa`` followed by ``qb``: the samples ``k = 1..n`` of
-    :func:`apf3d.geometry.paths.segment_steps`; ``qa`` itself is assumed free. They are visited
-    coarse to fine (:func:`apf3d.geometry.paths.sample_order`) and the check stops at the first
+    :func:`apf3d.geometry.paths.segment_steps`; ``qa`` itself is assumed free. With a
+    :class:`~apf3d.collision.validate.CollisionChecker` they are visited coarse to fine
+    (:func:`apf3d.collision.edges.sampled_is_free`) and the check stops at the first
     collision; the end (``k = n``) comes first when ``end_first`` is true (a sampled state,
-    likely to collide), last otherwise (a path row, known to be free).
+    likely to collide), last otherwise (a path row, known to be free). An
+    :class:`~apf3d.collision.edges.EdgeChecker` gives the same answer in one compiled call per
+    edge (conservative advancement; exact checks only where the convex shapes touch).
     """
-    n = segment_steps(qa, qb, resolution)
-    return samples_pass(
-        n, lambda ks: checker.first_collision(segment_point(qa, qb, ks[0], n)) is None,
-        end_first=end_first)
+    if isinstance(checker, EdgeChecker):
+        return checker.is_free(qa, qb, resolution, end_first)
+    return sampled_is_free(checker, qa, qb, resolution, end_first)
 
 
 def subdivide(path: np.ndarray, max_step: float) -> np.ndarray:
@@ -71,7 +73,7 @@ def shortcut(
     seed: int = 0,
     iterations: int = 200,
     resolution: float = RESOLUTION,
-    checker: CollisionChecker | None = None,
+    checker: CollisionChecker | EdgeChecker | None = None,
 ) -> np.ndarray:
     """Shorten a collision-free joint path; the result is a subset of its rows.
 
@@ -94,7 +96,9 @@ def shortcut(
         seed: seed of the random choices; the same seed gives the same output.
         iterations: random shortcut attempts (0: waypoint reduction only).
         resolution: maximum joint motion (rad) between two collision checks.
-        checker: a :class:`CollisionChecker` of this robot and these obstacles to reuse.
+        checker: a :class:`CollisionChecker` or an
+            :class:`~apf3d.collision.edges.EdgeChecker` (the same answers, compiled) of this
+            robot and these obstacles to reuse.
 
     Returns:
         The shortened (M, nq) path, ``M <= N``.
@@ -110,18 +114,19 @@ def shortcut(
             or iterations < 0:
         raise InvalidParameter(f"iterations must be an integer >= 0, got {iterations!r}")
     obs = obstacles.obstacles if isinstance(obstacles, Scene) else tuple(obstacles)
-    if any(o.is_moving for o in obs) or (checker is not None and checker.has_moving_obstacles):
+    exact = checker.exact if isinstance(checker, EdgeChecker) else checker
+    if any(o.is_moving for o in obs) or (exact is not None and exact.has_moving_obstacles):
         raise InvalidParameter("shortcut handles static obstacles only (a moving obstacle "
                                "makes a segment's validity depend on time)")
-    if checker is None:
-        checker = CollisionChecker(robot, obs)
+    if checker is None or exact is None:
+        checker = exact = CollisionChecker(robot, obs)
     # a zero step checks nothing new; a (start, goal) pair stays for a zero-length path
     rows = list(drop_duplicate_rows(path, 0.0, keep_pair=True))
     rows = _random_shortcuts(checker, rows, np.random.default_rng(seed), int(iterations),
                              resolution)
     rows = _reduce_waypoints(checker, _furthest_visible(checker, rows, resolution), resolution)
     out = np.array(rows)
-    validation = checker.check_path(out, resolution)
+    validation = exact.check_path(out, resolution)
     if not validation.valid:
         # By construction this only happens when the input path was not collision-free.
         raise InvalidParameter(f"shortcut: the path is not collision-free "
@@ -129,7 +134,7 @@ def shortcut(
     return out
 
 
-def _random_shortcuts(checker: CollisionChecker, rows: list[np.ndarray],
+def _random_shortcuts(checker: CollisionChecker | EdgeChecker, rows: list[np.ndarray],
                       rng: np.random.Generator, iterations: int, resolution: float
                       ) -> list[np.ndarray]:
     cum = _cumulative_length(rows)
@@ -151,8 +156,8 @@ def _random_shortcuts(checker: CollisionChecker, rows: list[np.ndarray],
     return rows
 
 
-def _furthest_visible(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
-                      ) -> list[np.ndarray]:
+def _furthest_visible(checker: CollisionChecker | EdgeChecker, rows: list[np.ndarray],
+                      resolution: float) -> list[np.ndarray]:
     """From each kept row, jump to the furthest row reachable by a free straight segment.
 
     The furthest row is searched by doubling then bisection (O(log N) segment checks per kept
@@ -181,8 +186,8 @@ def _furthest_visible(checker: CollisionChecker, rows: list[np.ndarray], resolut
     return out
 
 
-def _reduce_waypoints(checker: CollisionChecker, rows: list[np.ndarray], resolution: float
-                      ) -> list[np.ndarray]:
+def _reduce_waypoints(checker: CollisionChecker | EdgeChecker, rows: list[np.ndarray],
+                      resolution: float) -> list[np.ndarray]:
     """One pass: drop each row whose neighbours are joined by a free straight segment."""
     if len(rows) < 3:
         return rows
