@@ -127,6 +127,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--every", type=int, default=5, help="with --validation: every k-th problem")
     f.add_argument("--out", help="write PROFILE.json")
 
+    ep = sub.add_parser("edge-profile",
+                        help="time exact edge checks near obstacles: sampling against the "
+                             "compiled conservative advancement")
+    ep.add_argument("files", nargs="+", help="problem-set/1 JSON files or TOML scenes")
+    ep.add_argument("--edges", type=int, default=200, help="edges per file")
+    ep.add_argument("--resolution", type=float, default=0.005, help="rad between checks")
+    ep.add_argument("--seed", type=int, default=0)
+    ep.add_argument("--out", help="write the rows as JSON")
+
     m = sub.add_parser("import-mbm",
                        help="convert MotionBenchMaker YAML problems (needs pyyaml: apf3d[mbm])")
     m.add_argument("source", help="archive (.tar.bz2/.tar.gz/.tar) or directory")
@@ -195,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INVALID
     handlers = {"plan": _plan, "bench": _bench, "sweep": _sweep,
                 "bench-trajectory": _bench_trajectory,
-                "profile": _profile,
+                "profile": _profile, "edge-profile": _edge_profile,
                 "import-mbm": _import_mbm, "figure": _figure, "show": _show,
                 "stress": _stress, "cloudify": _cloudify, "arms": _arms}
     try:
@@ -243,7 +252,7 @@ _OPTIONAL = {"toppra": ("toppra", "trajectory"), "matplotlib": ("matplotlib", "p
 #: The modules holding the planner's numba kernels (compiled on first use, cached on disk).
 _KERNEL_MODULES = ("apf3d.geometry.kinematics", "apf3d.geometry.gjk", "apf3d.collision.distance",
                    "apf3d.planning.fields", "apf3d.planning.potential")
-_PLANNING_COMMANDS = {"plan", "bench", "sweep", "profile", "figure", "stress"}
+_PLANNING_COMMANDS = {"plan", "bench", "sweep", "profile", "edge-profile", "figure", "stress"}
 #: The figure kinds that draw the z = 0 plane of the planar arm (the others work for any arm).
 _PLANAR_KINDS = ("run", "potentials")
 
@@ -545,6 +554,18 @@ def _bench_trajectory(args: argparse.Namespace) -> int:
     print(f"wall time: {time.perf_counter() - t0:.0f} s")
     if args.out:
         write_json_atomic(args.out, rows)
+    return EXIT_OK
+
+
+def _edge_profile(args: argparse.Namespace) -> int:
+    from apf3d.result import write_json_atomic
+    from apf3d.tools.edge_profile import format_edges, profile_edges
+
+    rows = profile_edges(args.files, edges=args.edges, resolution=args.resolution,
+                         seed=args.seed)
+    print(format_edges(rows))
+    if args.out:
+        write_json_atomic(args.out, {"runs": rows})
     return EXIT_OK
 
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import coal
 import numpy as np
 import pinocchio as pin
 from numba import njit
@@ -61,6 +62,14 @@ from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import samples_pass, segment_point, segment_steps
 from apf3d.robots.robot import Robot
 
+#: Obstacle types whose coal shape is the solid primitive (a point strictly inside collides).
+_SOLID = frozenset({"box", "sphere", "capsule", "cylinder"})
+#: Kernel answers: every sample certified free; a sample surely collides.
+_CERTIFIED, _COLLIDES = -1, -2
+#: :func:`_radius`'s answer for a configuration that surely collides.
+_SURE = -2.0
+#: Depth (m) a point must have inside a primitive obstacle to count as surely colliding.
+_INSIDE = 1e-6
 #: Clearance (m) the convex shapes must keep for a configuration to count as free without an
 #: exact check: GJK's and coal's tolerances are far below it.
 MARGIN = 1e-4
@@ -96,6 +105,7 @@ class EdgeChecker:
         compiled: the compiled check is used (the robot's kinematics are compiled).
         edges: edges checked by :meth:`is_free` so far.
         queries: distance queries (bounded configurations) of the compiled kernel so far.
+        refinements: pair distances refined past their cheap bounds (GJK or cloud queries).
         exact_checks: configurations given to the exact checker so far.
 
     Raises:
@@ -114,7 +124,7 @@ class EdgeChecker:
         self.obstacles = obstacles
         self.margin = float(margin)
         self.exact = checker if checker is not None else CollisionChecker(robot, obstacles)
-        self.edges = self.queries = self.exact_checks = 0
+        self.edges = self.queries = self.refinements = self.exact_checks = 0
         geometry = DistanceGeometry.build(robot, obstacles, self_influence_distance=0.0)
         query = DistanceQuery(geometry)
         self.compiled = bool(query.kinematics.compiled)
@@ -129,9 +139,15 @@ class EdgeChecker:
                          np.concatenate([np.zeros((n_s, 3, 3)), obs_rot]),
                          np.concatenate([np.zeros((n_s, 3)), obs_trans]),
                          np.zeros(2, dtype=np.int64))
-        self._robot = (geometry.robot_joint, geometry.robot_rows, reach)
+        self._robot = (geometry.robot_joint, geometry.robot_rows, reach,
+                       _exact_points(robot, geometry))
+        #: GJK's warm start of every pair (its last separation): speed only, the bounds stay
+        #: bounds whatever the start
+        self._guesses = np.zeros((n_s * len(obstacles) + len(pairs), 3))
         self._pairs = (pairs, _pair_reach(chain.parent, geometry.robot_joint, reach, pairs))
-        self._obs = (obs_rows, *geometry.gjk_tables)
+        self._obs = (obs_rows, np.array([o.type in _SOLID and not o.is_cloud
+                                         for o in obstacles], dtype=np.bool_),
+                     *geometry.gjk_tables, self._guesses)
         self._clouds = _cloud_tables(obstacles, geometry)
 
     def is_free(self, qa: np.ndarray, qb: np.ndarray, resolution: float = RESOLUTION,
@@ -180,13 +196,36 @@ class EdgeChecker:
                 k = _advance(qa, qb, n, every, stack, top, self.margin, *self._chain,
                              *self._scratch, *self._robot, *self._pairs, *self._obs,
                              *self._clouds)
-                if k < 0:
+                if k == _CERTIFIED:
                     return True
+                if k == _COLLIDES:
+                    return False
                 self.exact_checks += 1
                 if self.exact.collides(segment_point(qa, qb, k, n)):
                     return False
         finally:
             self.queries += int(counts[0])
+            self.refinements += int(counts[1])
+
+
+def _exact_points(robot: Robot, geometry: DistanceGeometry) -> np.ndarray:
+    """(S,) per robot shape: its points :func:`_point_inside` tests lie on the link's exact
+    geometry (a box link whose convex shape is the box itself; a hull every vertex
+    of which is a vertex of the link's mesh, checked to 1e-12 m), so one strictly inside a
+    primitive obstacle is a collision of the exact check."""
+    out = np.zeros(len(geometry.robot_shapes), dtype=np.bool_)
+    for s, (obj, shape) in enumerate(zip(robot.collision_model.geometryObjects,
+                                         geometry.robot_shapes, strict=True)):
+        exact = obj.geometry
+        if isinstance(exact, coal.BVHModelBase) and isinstance(shape, coal.ConvexBase):
+            hull = np.asarray(shape.points(), dtype=float).reshape(-1, 3)
+            mesh = np.asarray(exact.vertices(), dtype=float).reshape(-1, 3)
+            found = {tuple(v) for v in np.round(mesh, 12).tolist()}
+            out[s] = all(tuple(v) in found for v in np.round(hull, 12).tolist())
+        elif isinstance(exact, coal.Box) and isinstance(shape, coal.Box):
+            out[s] = bool(np.array_equal(exact.halfSide, shape.halfSide)
+                          and float(exact.getSweptSphereRadius()) == 0.0)
+    return out
 
 
 def _reach(chain: ChainArrays, robot_joint: np.ndarray, rows: np.ndarray, model: pin.Model
@@ -267,14 +306,15 @@ def _cloud_tables(obstacles: tuple[Obstacle, ...], geometry: DistanceGeometry) -
 # numba, without fastmath: IEEE arithmetic in a fixed order, so results are reproducible.
 @njit(cache=True)
 def _advance(qa, qb, n, every, stack, top, margin, parent, kind, axis, index, placement,
-             poses, jac, rot, trans, counts, rob_joint, rob, reach, pairs, pair_reach, obs,
-             table, verts, graph, cloud_of, cloud_meta, cloud_radius, cloud_points,
-             cloud_boxes, cloud_offsets, dops):  # pragma: no cover - compiled
+             poses, jac, rot, trans, counts, rob_joint, rob, reach, on_mesh, pairs, pair_reach,
+             obs, solid, table, verts, graph, guesses, cloud_of, cloud_meta, cloud_radius,
+             cloud_points, cloud_boxes, cloud_offsets, dops):  # pragma: no cover - compiled
     """Certify the samples of the intervals on ``stack`` ((M, 2) first and last sample
     numbers, ``top[0]`` of them), halving: returns the number of a sample the convex shapes
     cannot clear by ``margin`` (to check exactly; the rest stays on the stack, so a call
-    resumes), or -1 when every sample is certified. ``counts[0]`` counts the bounded
-    configurations."""
+    resumes), -1 when every sample is certified, -2 when a sample surely collides (a point of
+    a link's exact geometry strictly inside a primitive obstacle). ``counts`` counts the bounded
+    configurations and the refined pairs."""
     nq = qa.shape[0]
     dq = np.empty(nq)
     q = np.empty(nq)
@@ -290,9 +330,12 @@ def _advance(qa, qb, n, every, stack, top, margin, parent, kind, axis, index, pl
             q[i] = qa[i] + dq[i] * t  # segment_point's arithmetic
         forward_chain(q, parent, kind, axis, index, placement, poses, jac)
         counts[0] += 1
-        r = _radius(dq, h / n, every, margin, index, poses, rot, trans, rob_joint, rob, reach,
-                    pairs, pair_reach, obs, table, verts, graph, cloud_of, cloud_meta,
-                    cloud_radius, cloud_points, cloud_boxes, cloud_offsets, dops)
+        r = _radius(dq, h / n, every, margin, counts, index, poses, rot, trans, rob_joint, rob,
+                    reach, on_mesh, pairs, pair_reach, obs, solid, table, verts, graph,
+                    guesses, cloud_of, cloud_meta, cloud_radius, cloud_points, cloud_boxes,
+                    cloud_offsets, dops)
+        if r == _SURE:
+            return -2
         if r < 0.0:
             if km + 1 <= kb:
                 stack[top[0], 0], stack[top[0], 1] = km + 1, kb
@@ -314,18 +357,22 @@ def _advance(qa, qb, n, every, stack, top, margin, parent, kind, axis, index, pl
 
 
 @njit(cache=True)
-def _radius(dq, hs, every, margin, index, poses, rot, trans, rob_joint, rob, reach, pairs,
-            pair_reach, obs, table, verts, graph, cloud_of, cloud_meta, cloud_radius,
-            cloud_points, cloud_boxes, cloud_offsets, dops):  # pragma: no cover - compiled
+def _radius(dq, hs, every, margin, counts, index, poses, rot, trans, rob_joint, rob, reach,
+            on_mesh, pairs, pair_reach, obs, solid, table, verts, graph, guesses, cloud_of,
+            cloud_meta, cloud_radius, cloud_points, cloud_boxes, cloud_offsets,
+            dops):  # pragma: no cover - compiled
     """At the configuration of ``poses``: a radius ``r`` (units of the edge parameter) over
     which no moving shape or self pair can close its convex clearance to ``margin``, capped
     just above ``hs`` (the radius the caller needs); -1 when some clearance is at or below
-    ``margin``. ``every``: bound the shapes and pairs that do not move too (a state check).
+    ``margin`` (:data:`_SURE` when, on top, a point of a link's exact geometry is strictly
+    inside a primitive obstacle: the exact check would find that collision). ``every``: bound
+    the shapes and pairs that do not move too (a state check).
 
     Every pair (robot shape and obstacle, or self pair) first gets its cheap bound (bounding
     sphere against the obstacle's box, then the capsules); then, smallest radius first, only
     the pairs whose cheap radius is below the radius found so far are refined (GJK on the
-    convex shapes, or the cloud query, each stopped as soon as it proves that radius)."""
+    convex shapes, warm-started from the pair's last separation, or the cloud query, each
+    stopped as soon as it proves that radius)."""
     n_s, n_o, nj = rob_joint.shape[0], obs.shape[0], reach.shape[1]
     n_env, n_pairs = n_s * n_o, pairs.shape[0]
     centers = world_points(poses, rob_joint, rob[:, 0:3])
@@ -378,7 +425,7 @@ def _radius(dq, hs, every, margin, index, poses, rot, trans, rob_joint, rob, rea
     starts, edges = graph[:n_starts], graph[n_starts:]
     work = np.empty(gjk.WORK)
     sel = np.empty(3, np.int64)
-    p1, p2, guess = np.empty(3), np.empty(3), np.empty(3)
+    p1, p2 = np.empty(3), np.empty(3)
     best = cap
     while True:
         i = np.argmin(key)
@@ -389,6 +436,7 @@ def _radius(dq, hs, every, margin, index, poses, rot, trans, rob_joint, rob, rea
             placed = True
         v = rate[i]
         need = margin + v * best + 1e-12
+        counts[1] += 1
         if i < n_env:
             s, o = i // n_o, i % n_o
             cl = cloud_of[o]
@@ -403,12 +451,15 @@ def _radius(dq, hs, every, margin, index, poses, rot, trans, rob_joint, rob, rea
                 fine = hit[0] if hit.shape[0] > 0 else need
             else:
                 fine = _hull_bound(s, n_s + o, need, table, verts, starts, edges, rot, trans,
-                                   p1, p2, guess, work, sel)
+                                   p1, p2, guesses[i], work, sel)
         else:
             fine = _hull_bound(pairs[i - n_env, 0], pairs[i - n_env, 1], need, table, verts,
-                               starts, edges, rot, trans, p1, p2, guess, work, sel)
+                               starts, edges, rot, trans, p1, p2, guesses[i], work, sel)
         lb = max(lower[i], fine)
         if lb <= margin:
+            if i < n_env and solid[i % n_o] and on_mesh[i // n_o] \
+                    and _point_inside(i // n_o, n_s + i % n_o, table, verts, rot, trans):
+                return _SURE
             return -1.0
         key[i] = np.inf
         best = min(best, _bound_radius(lb, v, margin))
@@ -444,13 +495,12 @@ def _hull_bound(a, b, need, table, verts, starts, edges, rot, trans, p1, p2, gue
     """A lower bound (m) of the distance between shapes ``a`` and ``b`` of the GJK table (world
     poses ``rot``, ``trans``): ``need`` when GJK proves them farther apart than ``need``,
     ``-inf`` when it cannot tell (contact, penetration, an unsupported shape, no
-    convergence). GJK starts from the shapes' origins (no warm start: the answer does not
-    depend on earlier queries); its distance is an upper bound, less its relative gap."""
+    convergence). ``guess``: GJK's first direction (updated); its distance is an upper bound,
+    less its relative gap."""
     ka, kb = int(table[a, 0]), int(table[b, 0])
     if ka < 0 or kb < 0:
         return -np.inf
     ra, rb = table[a, 1], table[b, 1]
-    guess[0] = guess[1] = guess[2] = 0.0
     d, ok = gjk.nearest(ka, table[a, 2:], verts, starts, edges, rot[a], trans[a],
                         kb, table[b, 2:], verts, starts, edges, rot[b], trans[b], p1, p2, guess,
                         work, sel, need + ra + rb)
@@ -459,3 +509,52 @@ def _hull_bound(a, b, need, table, verts, starts, edges, rot, trans, p1, p2, gue
     if not ok:
         return -np.inf
     return d * (1.0 - 2.0 * gjk.TOLERANCE) - ra - rb - 1e-12
+
+
+@njit(cache=True)
+def _point_inside(a, b, table, verts, rot, trans):  # pragma: no cover - compiled
+    """True when a point of robot shape ``a``'s exact geometry (a box's corners; a hull's
+    vertices, which are vertices of the link's mesh: see :func:`_exact_points`) lies deeper
+    than :data:`_INSIDE` inside obstacle ``b``, a solid primitive (rows of the GJK table, world
+    poses ``rot``, ``trans``)."""
+    ka, kb = int(table[a, 0]), int(table[b, 0])
+    pa, pb, rb = table[a, 2:], table[b, 2:], table[b, 1]
+    if ka == gjk.POLYTOPE:
+        first, count = int(pa[3]), int(pa[4])
+        for v in range(first, first + count):
+            if _inside(verts[v, 0], verts[v, 1], verts[v, 2], rot[a], trans[a], kb, pb, rb,
+                       rot[b], trans[b]):
+                return True
+    elif ka == gjk.BOX:
+        for c in range(8):
+            if _inside(pa[0] if c & 1 else -pa[0], pa[1] if c & 2 else -pa[1],
+                       pa[2] if c & 4 else -pa[2], rot[a], trans[a], kb, pb, rb, rot[b],
+                       trans[b]):
+                return True
+    return False
+
+
+@njit(cache=True)
+def _inside(x, y, z, rot_a, trans_a, kb, pb, rb, rot_b, trans_b):  # pragma: no cover - compiled
+    """True when the point (x, y, z) of frame a (pose ``rot_a``, ``trans_a``) is deeper than
+    :data:`_INSIDE` inside the primitive ``kb`` (GJK parameters ``pb``, radius ``rb``) at pose
+    b."""
+    wx = rot_a[0, 0] * x + rot_a[0, 1] * y + rot_a[0, 2] * z + trans_a[0] - trans_b[0]
+    wy = rot_a[1, 0] * x + rot_a[1, 1] * y + rot_a[1, 2] * z + trans_a[1] - trans_b[1]
+    wz = rot_a[2, 0] * x + rot_a[2, 1] * y + rot_a[2, 2] * z + trans_a[2] - trans_b[2]
+    lx = rot_b[0, 0] * wx + rot_b[1, 0] * wy + rot_b[2, 0] * wz
+    ly = rot_b[0, 1] * wx + rot_b[1, 1] * wy + rot_b[2, 1] * wz
+    lz = rot_b[0, 2] * wx + rot_b[1, 2] * wy + rot_b[2, 2] * wz
+    depth = _INSIDE
+    if kb == gjk.BOX:
+        return (abs(lx) < pb[0] - depth and abs(ly) < pb[1] - depth
+                and abs(lz) < pb[2] - depth)
+    if kb == gjk.POINT:
+        return lx * lx + ly * ly + lz * lz < (rb - depth) ** 2 and rb > depth
+    if kb == gjk.SEGMENT:
+        cz = min(max(lz, -pb[0]), pb[0])
+        return lx * lx + ly * ly + (lz - cz) ** 2 < (rb - depth) ** 2 and rb > depth
+    if kb == gjk.CYLINDER:
+        return (abs(lz) < pb[1] - depth and pb[0] > depth
+                and lx * lx + ly * ly < (pb[0] - depth) ** 2)
+    return False

@@ -4,6 +4,7 @@ straight segments (how many checks, which configurations, in which order) every 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -89,7 +90,8 @@ def segment_steps(qa: np.ndarray, qb: np.ndarray, resolution: float,
     """Checks ``n`` of the straight segment ``qa -> qb`` so that no joint moves more than
     ``resolution`` (rad) between two of them: the samples ``segment_point(qa, qb, k, n)``,
     ``k = 1..n`` (the end included, the start not)."""
-    return int(step_counts(np.max(np.abs(qb - qa)), resolution, slack))
+    largest = float(np.max(np.abs(qb - qa)))  # step_counts' arithmetic, without its arrays
+    return max(1, math.ceil(largest / resolution - slack))
 
 
 def segment_point(qa: np.ndarray, qb: np.ndarray, k: int, n: int) -> np.ndarray:
