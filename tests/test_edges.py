@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import SCENES
@@ -100,3 +103,15 @@ def test_moving_obstacles_and_bad_margins_are_refused(panda: Robot) -> None:
         EdgeChecker(panda, scene.obstacles)
     with pytest.raises(InvalidParameter, match="margin"):
         EdgeChecker(panda, [], margin=0.0)
+
+
+def test_edge_profile_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from apf3d.cli import main
+
+    out = tmp_path / "E.json"
+    assert main(["edge-profile", str(SCENES / "panda_shelf.toml"), "--edges", "12",
+                 "--out", str(out)]) == 0
+    assert "compiled us" in capsys.readouterr().out
+    row = json.loads(out.read_text())["runs"][0]
+    assert row["edges"] == 12 and row["disagree"] == 0
+    assert row["queries"] + row["exact_checks"] < row["sampling_checks"]

@@ -126,12 +126,24 @@ def shortcut(
                              resolution)
     rows = _reduce_waypoints(checker, _furthest_visible(checker, rows, resolution), resolution)
     out = np.array(rows)
-    validation = exact.check_path(out, resolution)
-    if not validation.valid:
+    if not _path_is_free(checker, out, resolution):
         # By construction this only happens when the input path was not collision-free.
+        validation = exact.check_path(out, resolution)
         raise InvalidParameter(f"shortcut: the path is not collision-free "
                                f"({validation.collision}); shortcut needs a valid path")
     return out
+
+
+def _path_is_free(checker: CollisionChecker | EdgeChecker, path: np.ndarray,
+                  resolution: float) -> bool:
+    """``checker.check_path(path, resolution).valid``: the first row, then every segment's
+    samples; an :class:`~apf3d.collision.edges.EdgeChecker` gives the same answer in one
+    compiled call per segment."""
+    if not isinstance(checker, EdgeChecker):
+        return checker.check_path(path, resolution).valid
+    return checker.state_free(path[0]) and all(
+        checker.is_free(a, b, resolution, end_first=False)
+        for a, b in zip(path[:-1], path[1:], strict=True))
 
 
 def _random_shortcuts(checker: CollisionChecker | EdgeChecker, rows: list[np.ndarray],

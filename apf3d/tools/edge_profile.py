@@ -74,7 +74,7 @@ def profile_edges(files: list[str], edges: int = 200, per_problem: int = 10,
     if edges < 1 or per_problem < 1 or not resolution > 0:
         raise InvalidParameter(f"edges and per_problem must be >= 1 and resolution > 0, got "
                                f"{edges}, {per_problem}, {resolution}")
-    rows = []
+    rows: list[dict[str, Any]] = []
     rng = np.random.default_rng(seed)
     for file in files:
         scenes = load_any(file)
