@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 
 from apf3d.collision.edges import EdgeChecker, sampled_is_free
-from apf3d.exceptions import InvalidParameter
-from apf3d.problems.loading import load_any
+from apf3d.exceptions import InvalidParameter, SceneError
+from apf3d.problems.loading import load_problem_entry
 from apf3d.problems.scene import Scene
+from apf3d.tools.bench import list_tasks
 
 #: Resolution (rad) of the dense reference of the ``dense`` column.
 DENSE_RESOLUTION = 0.001
@@ -70,20 +71,23 @@ class _Counting:
 def profile_edges(files: list[str], edges: int = 200, per_problem: int = 10,
                   resolution: float = 0.005, seed: int = 0) -> list[dict[str, Any]]:
     """One row per file (see the module docstring): ``edges`` edges, ``per_problem`` around
-    each problem's goal (problems taken evenly through the file)."""
+    each problem's goal (problems taken evenly through the file; invalid problems skipped)."""
     if edges < 1 or per_problem < 1 or not resolution > 0:
         raise InvalidParameter(f"edges and per_problem must be >= 1 and resolution > 0, got "
                                f"{edges}, {per_problem}, {resolution}")
     rows: list[dict[str, Any]] = []
     rng = np.random.default_rng(seed)
     for file in files:
-        scenes = load_any(file)
-        wanted = min(len(scenes), -(-edges // per_problem))
-        picks = np.linspace(0, len(scenes) - 1, wanted).round().astype(int).tolist()
+        count = len(list_tasks([file]))
+        wanted = min(count, -(-edges // per_problem))
+        picks = np.linspace(0, count - 1, wanted).round().astype(int).tolist()
         acc = dict.fromkeys(("edges", "free", "old_s", "new_s", "old_checks", "queries",
                              "exact", "disagree", "dense", "hull"), 0.0)
         for i in picks:
-            scene = scenes[i]
+            try:
+                scene = load_problem_entry(file, i)
+            except SceneError:
+                continue  # an invalid problem of the set (a benchmark skips it too)
             fast = EdgeChecker(scene.robot, scene.obstacles)
             sample = random_edges(scene, fast, min(per_problem, edges - int(acc["edges"])), rng)
             counting = _Counting(fast.exact)
