@@ -20,11 +20,12 @@ from apf3d.planning.apf import PlannerOptions, plan
 from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult
 
-#: APF iterations before the hybrid planner switches to RRTConnect. Chosen on the tuning split
-#: of MotionBenchMaker (problems 0-24, every second) once RRTConnect's checks were compiled
-#: (``collision/edges.py``): 3000, 1000 and 300 gave medians of 38.6, 36.6 and 37.6 ms and p95s of
-#: 1286, 789 and 1114 ms, all 90/90 solved (docs/benchmarks.md).
-HYBRID_APF_ITERATIONS = 1000
+#: APF iterations before the hybrid planner switches to RRTConnect (the APF's former default, so
+#: the hybrid solves at least what that APF solved). Measured again once RRTConnect's checks were
+#: compiled (``collision/edges.py``, docs/benchmarks.md): on the tuning split of MotionBenchMaker
+#: 1000 iterations had a lower p95 (789 ms against 1286 ms, 90/90 solved both), but the held-out
+#: half then lost 2 of 83 problems to RRTConnect's 5 s limit, so 3000 stays.
+HYBRID_APF_ITERATIONS = 3000
 #: Motion-check resolution (rad) of the RRTConnect part: half of validate_path's, so its long
 #: straight edges also pass a re-check at half the validation step (at 0.01 rad an edge that
 #: grazes an obstacle can slip between two checks).
