@@ -70,8 +70,9 @@ class _Counting:
 
 def profile_edges(files: list[str], edges: int = 200, per_problem: int = 10,
                   resolution: float = 0.005, seed: int = 0) -> list[dict[str, Any]]:
-    """One row per file (see the module docstring): ``edges`` edges, ``per_problem`` around
-    each problem's goal (problems taken evenly through the file; invalid problems skipped)."""
+    """One row per file (see the module docstring): ``edges`` edges, about ``per_problem``
+    around the goal of each of ``edges / per_problem`` problems taken evenly through the file
+    (invalid problems skipped, their edges taken around the next ones)."""
     if edges < 1 or per_problem < 1 or not resolution > 0:
         raise InvalidParameter(f"edges and per_problem must be >= 1 and resolution > 0, got "
                                f"{edges}, {per_problem}, {resolution}")
@@ -83,13 +84,15 @@ def profile_edges(files: list[str], edges: int = 200, per_problem: int = 10,
         picks = np.linspace(0, count - 1, wanted).round().astype(int).tolist()
         acc = dict.fromkeys(("edges", "free", "old_s", "new_s", "old_checks", "queries",
                              "exact", "disagree", "dense", "hull"), 0.0)
-        for i in picks:
+        for k, i in enumerate(picks):
             try:
                 scene = load_problem_entry(file, i)
             except SceneError:
                 continue  # an invalid problem of the set (a benchmark skips it too)
             fast = EdgeChecker(scene.robot, scene.obstacles)
-            sample = random_edges(scene, fast, min(per_problem, edges - int(acc["edges"])), rng)
+            # the edges still wanted, spread over the problems left
+            share = -(-(edges - int(acc["edges"])) // (len(picks) - k))
+            sample = random_edges(scene, fast, share, rng)
             counting = _Counting(fast.exact)
             fast.is_free(*sample[0], resolution)  # compiled kernels loaded before the clock
             t0 = time.perf_counter()
