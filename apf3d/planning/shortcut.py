@@ -86,8 +86,12 @@ def shortcut(
 
     Every new segment is checked at exactly the configurations :func:`validate_path` checks at
     ``resolution`` (exact geometry, environment and self collisions), midpoints first with an early
-    exit. The output is validated once more before it is returned, so it never fails
-    ``validate_path(robot, obstacles, out, resolution)``. The first and last rows are kept exactly.
+    exit. The output is checked once more before it is returned: with a
+    :class:`CollisionChecker` by its ``check_path`` (which also certifies the motion between the
+    samples), so it never fails ``validate_path(robot, obstacles, out, resolution)``; with an
+    :class:`~apf3d.collision.edges.EdgeChecker` at the samples (first row, then every segment),
+    the check the planner's motions get: ``validate_path`` still judges the result, and may find
+    a collision between two samples. The first and last rows are kept exactly.
 
     Args:
         robot: the robot.
