@@ -148,6 +148,8 @@ def plan_rrtconnect(
                                                       max_iterations)
     path = raw
     simplify_time = 0.0
+    judge = min(resolution, RESOLUTION)
+    validation = None
     if solved:
         path[0], path[-1] = start, goal
         if simplify and len(path) > 2:
@@ -158,8 +160,17 @@ def plan_rrtconnect(
                                 resolution=resolution, checker=checker)
             except InvalidParameter:  # pragma: no cover - the RRT path is valid by construction
                 path = raw
+            # The shortcut's segments are checked at their samples; validate_path also
+            # certifies the motion between them. A shortcut that grazes an obstacle between
+            # two samples gives way to the RRT path, on the clock (as the shortcut's own
+            # certified check_path did before the edge checker).
+            validation = validate_path(robot, scene, path, resolution=judge)
+            if not validation.valid and path is not raw:
+                path = raw
+                validation = validate_path(robot, scene, path, resolution=judge)
             simplify_time = time.perf_counter() - t0
-    validation = validate_path(robot, scene, path, resolution=min(resolution, RESOLUTION))
+    if validation is None:
+        validation = validate_path(robot, scene, path, resolution=judge)
     return PlanResult(
         status=PlanStatus.REACHED if solved else PlanStatus.MAX_ITERATIONS,
         success=bool(solved and validation.valid),
