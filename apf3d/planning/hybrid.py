@@ -20,8 +20,11 @@ from apf3d.planning.apf import PlannerOptions, plan
 from apf3d.problems.scene import Scene
 from apf3d.result import PlanResult
 
-#: APF iterations before the hybrid planner switches to RRTConnect (the APF's own default, so
-#: the hybrid solves at least what the APF solves).
+#: APF iterations before the hybrid planner switches to RRTConnect (the APF's former default, so
+#: the hybrid solves at least what that APF solved). Measured again once RRTConnect's checks were
+#: compiled (``collision/edges.py``, docs/benchmarks.md): on the tuning split of MotionBenchMaker
+#: 1000 iterations had a lower p95 (789 ms against 1286 ms, 90/90 solved both), but the held-out
+#: half then lost 2 of 83 problems to RRTConnect's 5 s limit, so 3000 stays.
 HYBRID_APF_ITERATIONS = 3000
 #: Motion-check resolution (rad) of the RRTConnect part: half of validate_path's, so its long
 #: straight edges also pass a re-check at half the validation step (at 0.01 rad an edge that
