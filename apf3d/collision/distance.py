@@ -639,6 +639,23 @@ class DistanceModel(DistanceQuery):
                                                 self_influence_distance))
 
 
+#: Influence distance (m) of :func:`path_clearances` (the planners' ``PlanResult.clearance``):
+#: exact clearances below it, a finite lower bound above it.
+CLEARANCE_INFLUENCE = 0.5
+
+
+def path_clearances(robot: Robot, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+                    path: np.ndarray, influence: float = CLEARANCE_INFLUENCE) -> np.ndarray:
+    """Robot-obstacle clearance (m) at each row of ``path``: exact below ``influence``, a
+    finite lower bound above it (inf only without obstacles)."""
+    dm = DistanceModel(robot, tuple(obstacles), influence_distance=influence,
+                       self_influence_distance=0.0)
+    out = np.empty(len(path))
+    for i, q in enumerate(path):
+        dm.update(q)
+        out[i] = dm.contacts().clearance
+    return out
+
 def _robot_rows(robot: Robot, mode: str, items: list[tuple[coal.CollisionGeometry, pin.SE3]]
                 ) -> np.ndarray:
     """:attr:`DistanceGeometry.robot_rows` for (shape, placement) ``items``; the convex hulls'

@@ -30,15 +30,14 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from apf3d.collision.distance import path_clearances
 from apf3d.collision.edges import EdgeChecker
 from apf3d.collision.validate import RESOLUTION, validate_path
 from apf3d.exceptions import InvalidParameter
-from apf3d.geometry.obstacle import Obstacle
 from apf3d.planning.shortcut import SUBDIVIDE_STEP, shortcut, subdivide
 from apf3d.problems.checks import check_endpoints
 from apf3d.problems.scene import Scene
@@ -48,9 +47,6 @@ from apf3d.robots.robot import Robot
 #: Motion-check resolution (rad) of the RRTConnect search; the solution is re-checked (and
 #: repaired) at the caller's resolution.
 SEARCH_RESOLUTION = 0.05
-#: Influence distance (m) of the distance model that fills ``PlanResult.clearance``: exact
-#: clearances below it, a (finite) lower bound above it.
-CLEARANCE_INFLUENCE = 0.5
 #: Random shortcut attempts made by :func:`plan_rrtconnect` when ``simplify`` is true.
 SHORTCUT_ITERATIONS = 200
 
@@ -175,7 +171,7 @@ def plan_rrtconnect(
         status=PlanStatus.REACHED if solved else PlanStatus.MAX_ITERATIONS,
         success=bool(solved and validation.valid),
         path=path,
-        clearance=_clearances(robot, scene.obstacles, path),
+        clearance=path_clearances(robot, scene.obstacles, path),
         potential=np.zeros(len(path)),
         goal_distance=np.max(np.abs(path - goal), axis=1),
         iterations=iterations,
@@ -296,15 +292,3 @@ def _solve(robot: Robot, checker: EdgeChecker, start: np.ndarray, goal: np.ndarr
     finally:
         ou.setLogLevel(previous_level)
 
-
-def _clearances(robot: Robot, obstacles: Sequence[Obstacle], path: np.ndarray) -> np.ndarray:
-    """Robot-obstacle clearance (m) at each row, finite (a bound far from every obstacle)."""
-    from apf3d.collision.distance import DistanceModel
-
-    dm = DistanceModel(robot, tuple(obstacles), influence_distance=CLEARANCE_INFLUENCE,
-                       self_influence_distance=0.0)
-    out = np.empty(len(path))
-    for i, q in enumerate(path):
-        dm.update(q)
-        out[i] = dm.contacts().clearance
-    return out

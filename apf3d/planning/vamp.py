@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from apf3d.collision.distance import path_clearances
 from apf3d.collision.validate import validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
@@ -70,9 +71,6 @@ MAX_SAMPLES = 100_000
 #: Growth (m) of the obstacles in the search of :func:`plan_vamp_exact`: VAMP's spheres do not
 #: cover the meshes everywhere (its fingers, the hand's edges).
 REPAIR_MARGIN = 0.02
-#: Influence distance (m) of the distance model that fills ``PlanResult.clearance`` (as
-#: :func:`apf3d.plan_rrtconnect`'s): exact clearances below it, a lower bound above it.
-CLEARANCE_INFLUENCE = 0.5
 
 
 def import_vamp() -> Any:
@@ -424,17 +422,3 @@ def _result(scene: Scene, path: np.ndarray, solved: bool, iterations: int, elaps
         t=np.arange(len(path), dtype=float),
     )
 
-
-def path_clearances(robot: Robot, obstacles: Sequence[Obstacle], path: np.ndarray
-                    ) -> np.ndarray:
-    """Robot-obstacle clearance (m) at each row of ``path``: exact below
-    :data:`CLEARANCE_INFLUENCE`, a finite lower bound above it (inf without obstacles)."""
-    from apf3d.collision.distance import DistanceModel
-
-    dm = DistanceModel(robot, tuple(obstacles), influence_distance=CLEARANCE_INFLUENCE,
-                       self_influence_distance=0.0)
-    out = np.empty(len(path))
-    for i, q in enumerate(path):
-        dm.update(q)
-        out[i] = dm.contacts().clearance
-    return out
