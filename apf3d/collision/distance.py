@@ -825,14 +825,20 @@ def _broad_phase(homogeneous, rob_joint, rob, obs, self_pairs, env_limit,
     world_rot = np.empty((n_s, 3, 3))
     world_trans = np.empty((n_s, 3))
     for s in used:
-        h = homogeneous[rob_joint[s]]
-        for r in range(3):
-            for c in range(3):
-                world_rot[s, r, c] = (h[r, 0] * rob[s, 11 + c] + h[r, 1] * rob[s, 14 + c]
-                                      + h[r, 2] * rob[s, 17 + c])
-            world_trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
-                                 + h[r, 2] * rob[s, 22] + h[r, 3])
+        place_shape(homogeneous[rob_joint[s]], rob, s, world_rot, world_trans)
     return idx[:, :k].copy(), n_env, lower, used, world_rot, world_trans
+
+
+@njit(cache=True)
+def place_shape(h, rob, s, rot, trans):  # pragma: no cover - compiled
+    """World rotation ``rot[s]`` and position ``trans[s]`` (written in place) of robot shape
+    ``s`` (a row of ``rob``: see :class:`DistanceGeometry`) from its joint's world pose ``h``."""
+    for r in range(3):
+        for c in range(3):
+            rot[s, r, c] = (h[r, 0] * rob[s, 11 + c] + h[r, 1] * rob[s, 14 + c]
+                            + h[r, 2] * rob[s, 17 + c])
+        trans[s, r] = (h[r, 0] * rob[s, 20] + h[r, 1] * rob[s, 21]
+                       + h[r, 2] * rob[s, 22] + h[r, 3])
 
 
 @njit(cache=True)

@@ -51,6 +51,7 @@ from apf3d.collision.distance import (
     DistanceGeometry,
     DistanceQuery,
     capsule_bound,
+    place_shape,
     segment_distance,
     world_points,
 )
@@ -480,13 +481,7 @@ def _place_shapes(poses, rob_joint, rob, rot, trans):  # pragma: no cover - comp
     """World rotations ``rot[s]`` and positions ``trans[s]`` of the robot shapes (written in
     place) from the joint poses."""
     for s in range(rob_joint.shape[0]):
-        hm = poses[rob_joint[s]]
-        for r in range(3):
-            for c in range(3):
-                rot[s, r, c] = (hm[r, 0] * rob[s, 11 + c] + hm[r, 1] * rob[s, 14 + c]
-                                + hm[r, 2] * rob[s, 17 + c])
-            trans[s, r] = (hm[r, 0] * rob[s, 20] + hm[r, 1] * rob[s, 21]
-                           + hm[r, 2] * rob[s, 22] + hm[r, 3])
+        place_shape(poses[rob_joint[s]], rob, s, rot, trans)
 
 
 @njit(cache=True)

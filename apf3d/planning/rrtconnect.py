@@ -41,7 +41,7 @@ from apf3d.exceptions import InvalidParameter
 from apf3d.planning.shortcut import SUBDIVIDE_STEP, shortcut, subdivide
 from apf3d.problems.checks import check_endpoints
 from apf3d.problems.scene import Scene
-from apf3d.result import PlanResult, PlanStatus
+from apf3d.result import PlanResult, PlanStatus, Validation
 from apf3d.robots.robot import Robot
 
 #: Motion-check resolution (rad) of the RRTConnect search; the solution is re-checked (and
@@ -167,6 +167,18 @@ def plan_rrtconnect(
             simplify_time = time.perf_counter() - t0
     if validation is None:
         validation = validate_path(robot, scene, path, resolution=judge)
+    return joint_path_result(scene, path, solved, validation, iterations,
+                             solve_time + simplify_time, "rrtconnect")
+
+
+def joint_path_result(scene: Scene, path: np.ndarray, solved: bool, validation: Validation,
+                      iterations: int, planning_time_s: float, segment: str) -> PlanResult:
+    """The :class:`~apf3d.result.PlanResult` of a sampling planner's joint-space path to
+    ``scene.goal.q``: REACHED when ``solved`` (else MAX_ITERATIONS), ``success`` = solved and
+    ``validation`` passed, the clearance at each row (:func:`path_clearances`), no potential,
+    ``goal_distance`` = ``|q - q_goal|_inf`` (rad), one segment named ``segment``."""
+    robot = scene.robot
+    goal = np.asarray(scene.goal.q, dtype=float)
     return PlanResult(
         status=PlanStatus.REACHED if solved else PlanStatus.MAX_ITERATIONS,
         success=bool(solved and validation.valid),
@@ -175,12 +187,12 @@ def plan_rrtconnect(
         potential=np.zeros(len(path)),
         goal_distance=np.max(np.abs(path - goal), axis=1),
         iterations=iterations,
-        planning_time_s=solve_time + simplify_time,
+        planning_time_s=planning_time_s,
         validation=validation,
         scene=scene.name,
         robot=robot.name,
         joint_names=robot.joint_names,
-        segments=(("rrtconnect", 0, len(path) - 1),),
+        segments=((segment, 0, len(path) - 1),),
         t=np.arange(len(path), dtype=float),
     )
 

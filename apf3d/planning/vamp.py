@@ -43,14 +43,14 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from apf3d.collision.distance import path_clearances
 from apf3d.collision.validate import validate_path
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.planning.hybrid import SAMPLING_RESOLUTION
+from apf3d.planning.rrtconnect import joint_path_result
 from apf3d.problems.checks import check_endpoints
 from apf3d.problems.scene import Goal, Scene
-from apf3d.result import PlanResult, PlanStatus, Validation
+from apf3d.result import PlanResult, Validation
 from apf3d.robots.robot import Robot
 
 #: apf3d robot name -> (VAMP's robot module, the planned joints both models must share, in
@@ -404,21 +404,5 @@ def _result(scene: Scene, path: np.ndarray, solved: bool, iterations: int, elaps
         validation = Validation(valid=False, checks=0)
     else:
         validation = validate_path(robot, scene, path, resolution=SAMPLING_RESOLUTION)
-    goal = np.asarray(scene.goal.q, dtype=float)
-    return PlanResult(
-        status=PlanStatus.REACHED if solved else PlanStatus.MAX_ITERATIONS,
-        success=bool(solved and validation.valid),
-        path=path,
-        clearance=path_clearances(robot, scene.obstacles, path),
-        potential=np.zeros(len(path)),
-        goal_distance=np.max(np.abs(path - goal), axis=1),
-        iterations=iterations,
-        planning_time_s=elapsed,
-        validation=validation,
-        scene=scene.name,
-        robot=robot.name,
-        joint_names=robot.joint_names,
-        segments=((segment, 0, len(path) - 1),),
-        t=np.arange(len(path), dtype=float),
-    )
+    return joint_path_result(scene, path, solved, validation, iterations, elapsed, segment)
 
