@@ -6,7 +6,9 @@
   and self) says so, a motion when it finds no collision at *exactly* the configurations
   :func:`apf3d.validate_path` checks on a segment (no joint moves more than ``resolution``
   between two checks, the same interpolation formula), so an RRTConnect path passes the
-  independent validation by construction. The edge checker gives those answers in one compiled
+  independent validation's samples by construction (its certification of the motion between
+  samples can still find a graze: then the shortcut's output gives way to the raw RRT path,
+  and a raw path that grazes is reported with ``success=False``). The edge checker gives those answers in one compiled
   call per motion (conservative advancement on the convex shapes: only configurations where
   the convex shapes touch go to the exact checker), a custom OMPL motion validator calls it.
   The search itself is lazy: RRTConnect checks its motions at ``search_resolution`` (0.05 rad),
