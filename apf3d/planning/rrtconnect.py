@@ -8,9 +8,10 @@
   between two checks, the same interpolation formula), so an RRTConnect path passes the
   independent validation's samples by construction (its certification of the motion between
   samples can still find a graze: then the shortcut's output gives way to the raw RRT path,
-  and a raw path that grazes is reported with ``success=False``). The edge checker gives those answers in one compiled
-  call per motion (conservative advancement on the convex shapes: only configurations where
-  the convex shapes touch go to the exact checker), a custom OMPL motion validator calls it.
+  and a raw path that grazes is reported with ``success=False``). The edge checker gives those
+  answers in one compiled call per motion (conservative advancement on the convex shapes: only
+  configurations where the convex shapes touch go to the exact checker), a custom OMPL motion
+  validator calls it.
   The search itself is lazy: RRTConnect checks its motions at ``search_resolution`` (0.05 rad),
   most of which never reach the solution; the solution's edges are then checked at
   ``resolution``, and an edge that fails there is planned again at ``resolution`` (its own
