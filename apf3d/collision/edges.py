@@ -58,7 +58,7 @@ from apf3d.collision.distance import (
 from apf3d.collision.validate import RESOLUTION, CollisionChecker
 from apf3d.exceptions import InvalidParameter
 from apf3d.geometry import gjk
-from apf3d.geometry.kinematics import ChainArrays, forward_chain
+from apf3d.geometry.kinematics import ChainArrays, displacement_bounds, forward_chain
 from apf3d.geometry.obstacle import Obstacle
 from apf3d.geometry.paths import samples_pass, segment_point, segment_steps
 from apf3d.robots.robot import Robot
@@ -232,24 +232,14 @@ def _exact_points(robot: Robot, geometry: DistanceGeometry) -> np.ndarray:
 def _reach(chain: ChainArrays, robot_joint: np.ndarray, rows: np.ndarray, model: pin.Model
            ) -> np.ndarray:
     """(S, nj) ``R[s, j]``: how far (m) a point of robot shape ``s`` can move per radian of
-    revolute joint ``j`` (a bound of its distance from ``j``'s origin: the chain's translations
-    from ``j`` to the shape's joint, the prismatic joints' travel, the bounding sphere's centre
-    and radius), 1 per metre of a prismatic ``j``, 0 for the joints that do not move it."""
-    n_s, nj = len(robot_joint), len(chain.parent)
-    out = np.zeros((n_s, nj))
-    lower = np.asarray(model.lowerPositionLimit, dtype=float)
-    upper = np.asarray(model.upperPositionLimit, dtype=float)
-    for s in range(n_s):
-        length = float(np.linalg.norm(rows[s, 0:3])) + float(rows[s, 3])
-        k = int(robot_joint[s])
-        while k > 0:
-            prismatic = chain.kind[k] == 2
-            out[s, k] = 1.0 if prismatic else length
-            length += float(np.linalg.norm(chain.placement[k][:3, 3]))
-            if prismatic:
-                i = chain.index[k, 0]
-                length += max(abs(lower[i]), abs(upper[i]))
-            k = int(chain.parent[k])
+    revolute joint ``j``, 1 per metre of a prismatic ``j``, 0 for the joints that do not move it
+    (:func:`~apf3d.geometry.kinematics.displacement_bounds` of the shapes' bounding spheres,
+    by joint instead of by coordinate; all zeros for a model the compiled check does not run)."""
+    out = np.zeros((len(robot_joint), len(chain.parent)))
+    bounds = displacement_bounds(model, robot_joint, rows[:, 0:3], rows[:, 3])
+    if bounds is not None:
+        for k in range(1, len(chain.parent)):
+            out[:, k] = bounds[model.joints[k].idx_q]
     return out
 
 
